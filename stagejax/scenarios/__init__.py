@@ -1,0 +1,1 @@
+"""stagejax.scenarios."""
