@@ -1,0 +1,171 @@
+"""Parametric control laws of one control channel within one phase (paper Table 1 and Eq. 19).
+
+A law maps its parameters, the normalised phase time tau in [0, 1], the time, the state and the static
+parameters to the control value. Laws with parameters contribute them to the decision vector; the
+gravity turn has none (its value is a function of the state).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Callable
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.typing import ArrayLike
+
+
+class AbstractControlLaw(eqx.Module):
+    """A control law of one channel; concrete laws say how many parameters they have on a mesh."""
+
+    @abc.abstractmethod
+    def num_params(self, nodes: int) -> int:
+        """Number of decision parameters of the law on a phase mesh with `nodes` control nodes."""
+
+    @abc.abstractmethod
+    def initial_params(self, nodes: int) -> np.ndarray:
+        """Initial guess of the parameters (NumPy, physical units)."""
+
+    @abc.abstractmethod
+    def param_bounds(self, nodes: int) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the parameters."""
+
+    @abc.abstractmethod
+    def value(self, params: Array, tau: ArrayLike, t: ArrayLike, x: Array, p: dict) -> Array:
+        """Control value at normalised phase time tau (0 at the phase start, 1 at its end)."""
+
+    def with_start(self, params: np.ndarray, value: float) -> np.ndarray:
+        """Parameters changed so that the law starts at `value` (used to make a guess continuous)."""
+        return params
+
+    def with_end(self, params: np.ndarray, value: float) -> np.ndarray:
+        """Parameters changed so that the law ends at `value` (used to make a guess continuous)."""
+        return params
+
+
+class Constant(AbstractControlLaw):
+    """A constant control value, one parameter.
+
+    Arguments:
+        guess: initial value (e.g. radians for an attitude angle).
+        lower, upper: bounds of the value.
+    """
+
+    guess: float
+    lower: float = -math.inf
+    upper: float = math.inf
+
+    def num_params(self, nodes):
+        return 1
+
+    def initial_params(self, nodes):
+        return np.array([self.guess], dtype=float)
+
+    def param_bounds(self, nodes):
+        return np.array([self.lower], dtype=float), np.array([self.upper], dtype=float)
+
+    def value(self, params, tau, t, x, p):
+        return params[0] + 0.0 * jnp.asarray(tau)
+
+    def with_start(self, params, value):
+        return np.array([value], dtype=float)
+
+    def with_end(self, params, value):
+        return np.array([value], dtype=float)
+
+
+class Linear(AbstractControlLaw):
+    """A control that varies linearly in time from a start value to an end value, two parameters.
+
+    Arguments:
+        start, end: initial guesses of the values at the phase start and end.
+        lower, upper: bounds of both values.
+    """
+
+    start: float
+    end: float
+    lower: float = -math.inf
+    upper: float = math.inf
+
+    def num_params(self, nodes):
+        return 2
+
+    def initial_params(self, nodes):
+        return np.array([self.start, self.end], dtype=float)
+
+    def param_bounds(self, nodes):
+        return np.full(2, self.lower, dtype=float), np.full(2, self.upper, dtype=float)
+
+    def value(self, params, tau, t, x, p):
+        return params[0] + (params[1] - params[0]) * tau
+
+    def with_start(self, params, value):
+        return np.array([value, params[1]], dtype=float)
+
+    def with_end(self, params, value):
+        return np.array([params[0], value], dtype=float)
+
+
+class GravityTurn(AbstractControlLaw):
+    """Zero angle of attack: the control equals the flight-path angle of a velocity, no parameter.
+
+    Arguments:
+        angle: `angle(t, x, p)`, the angle to follow (for an ascent, the pitch of the air-relative
+            velocity). Use an `eqx.Module` or `eqx.Partial` so that its data are traced, not baked in.
+    """
+
+    angle: Callable | None = None
+
+    def num_params(self, nodes):
+        return 0
+
+    def initial_params(self, nodes):
+        return np.zeros(0)
+
+    def param_bounds(self, nodes):
+        return np.zeros(0), np.zeros(0)
+
+    def value(self, params, tau, t, x, p):
+        return self.angle(t, x, p)
+
+
+class Free(AbstractControlLaw):
+    """A free control: its values at the mesh nodes are decision variables, piecewise linear in time.
+
+    Arguments:
+        guess: initial value at every node, or a function of tau in [0, 1] giving it.
+        lower, upper: bounds of the node values.
+    """
+
+    guess: float | Callable = 0.0
+    lower: float = -math.inf
+    upper: float = math.inf
+
+    def num_params(self, nodes):
+        return nodes
+
+    def initial_params(self, nodes):
+        tau = np.linspace(0.0, 1.0, nodes)
+        if callable(self.guess):
+            return np.asarray([float(self.guess(s)) for s in tau], dtype=float)
+        return np.full(nodes, float(self.guess))
+
+    def param_bounds(self, nodes):
+        return np.full(nodes, self.lower, dtype=float), np.full(nodes, self.upper, dtype=float)
+
+    def value(self, params, tau, t, x, p):
+        grid = jnp.linspace(0.0, 1.0, params.shape[0])
+        return jnp.interp(tau, grid, params)
+
+    def with_start(self, params, value):
+        out = np.array(params, dtype=float)
+        out[0] = value
+        return out
+
+    def with_end(self, params, value):
+        out = np.array(params, dtype=float)
+        out[-1] = value
+        return out

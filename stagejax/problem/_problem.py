@@ -1,0 +1,292 @@
+"""Multi-phase optimal control problems in Mayer form (paper Eqs. 1-6 and 19-24).
+
+A `Problem` is a chain of `Phase`s that share one state vector and one set of control channels, plus
+static parameters shared by all phases (VLM-1: k1, k2, kc). Its constraints and objective are functions of
+a `Boundary`: the times, states and controls at the start and end of every phase and the parameters.
+Continuity of time (by construction), of states and of controls between consecutive phases (Eq. 23) is
+added by the transcription.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ._laws import AbstractControlLaw, GravityTurn
+
+
+class Parameter(eqx.Module):
+    """A static parameter shared by all phases.
+
+    Arguments:
+        name: name used in the parameter dict passed to dynamics and constraints.
+        value: initial guess (physical units), or the value when `free=False`.
+        lower, upper: bounds when free.
+        free: whether the parameter is a decision variable.
+        scale: reference magnitude; the decision variable is value / scale.
+    """
+
+    name: str = eqx.field(static=True)
+    value: float
+    lower: float = -math.inf
+    upper: float = math.inf
+    free: bool = eqx.field(static=True, default=True)
+    scale: float = 1.0
+
+
+class Phase(eqx.Module):
+    """One phase of the trajectory.
+
+    Arguments:
+        name: phase name (unique within the problem).
+        dynamics: `f(t, x, u, p) -> dx/dt`, x the state (n,), u the controls (m,), p the parameter dict.
+        controls: one control law per control channel.
+        duration: the duration [s] if fixed, else its initial guess.
+        duration_bounds: `(lower, upper)` to make the duration a decision variable; None keeps it fixed.
+    """
+
+    name: str = eqx.field(static=True)
+    dynamics: Callable
+    controls: tuple[AbstractControlLaw, ...]
+    duration: float
+    duration_bounds: tuple[float, float] | None = eqx.field(static=True, default=None)
+
+    @property
+    def free_duration(self) -> bool:
+        return self.duration_bounds is not None
+
+
+class Boundary(eqx.Module):
+    """Times, states and controls at the start and end of every phase, and the parameters.
+
+    Fields: t_start, t_end (P,); x_start, x_end (P, n); u_start, u_end (P, m); p, a dict name -> value.
+    """
+
+    t_start: Array
+    t_end: Array
+    x_start: Array
+    x_end: Array
+    u_start: Array
+    u_end: Array
+    p: dict
+
+
+class Problem(eqx.Module):
+    """A multi-phase optimal control problem in Mayer form.
+
+    Arguments:
+        phases: the phases in flight order.
+        state_names: names of the n states.
+        control_names: names of the m control channels.
+        x0: the initial state (physical units), used by the forward-simulated guess.
+        objective: `objective(b: Boundary) -> scalar` to minimise.
+        equality: `equality(b) -> (k,)` residuals that must vanish (non-dimensional: they are not
+            rescaled); None for none.
+        inequality: `inequality(b) -> (k,)` residuals that must be <= 0 (non-dimensional); None for none.
+        parameters: the static parameters.
+        t0: start time of the first phase [s].
+        state_scale: reference magnitude of each state (the NLP works in x / state_scale).
+        time_scale: reference time [s] for free durations.
+        control_continuity: whether controls are continuous between phases (Eq. 23); a link between two
+            parameter-free laws (e.g. two gravity turns) is implied by state continuity and is skipped.
+
+    Raises:
+        ValueError: on a structural mistake (duplicate or unknown names, a state-count mismatch, a
+            control-count mismatch, a gravity turn with no angle to follow).
+    """
+
+    phases: tuple[Phase, ...]
+    state_names: tuple[str, ...] = eqx.field(static=True)
+    control_names: tuple[str, ...] = eqx.field(static=True)
+    x0: Array
+    objective: Callable
+    equality: Callable | None
+    inequality: Callable | None
+    parameters: tuple[Parameter, ...]
+    t0: float
+    state_scale: Array
+    time_scale: float
+    control_continuity: bool = eqx.field(static=True)
+
+    def __init__(
+        self,
+        phases,
+        state_names,
+        control_names,
+        x0,
+        objective,
+        equality=None,
+        inequality=None,
+        parameters=(),
+        t0=0.0,
+        state_scale=None,
+        time_scale=1.0,
+        control_continuity=True,
+    ):
+        self.phases = tuple(phases)
+        self.state_names = tuple(state_names)
+        self.control_names = tuple(control_names)
+        self.x0 = jnp.asarray(x0, dtype=float)
+        self.objective = objective
+        self.equality = equality
+        self.inequality = inequality
+        self.parameters = tuple(parameters)
+        self.t0 = t0
+        n = len(self.state_names)
+        self.state_scale = jnp.ones(n) if state_scale is None else jnp.asarray(state_scale, dtype=float)
+        self.time_scale = time_scale
+        self.control_continuity = control_continuity
+        self._validate()
+
+    def _validate(self):
+        n, m = len(self.state_names), len(self.control_names)
+        if not self.phases:
+            raise ValueError("Problem needs at least one phase; got phases=().")
+        names = [ph.name for ph in self.phases]
+        if len(set(names)) != len(names):
+            raise ValueError(f"phase names must be unique; got {names}.")
+        pnames = [par.name for par in self.parameters]
+        if len(set(pnames)) != len(pnames):
+            raise ValueError(f"parameter names must be unique; got {pnames}.")
+        if self.x0.shape != (n,):
+            raise ValueError(
+                f"x0 has shape {self.x0.shape} but the problem has {n} states {self.state_names}; "
+                f"give one initial value per state."
+            )
+        if self.state_scale.shape != (n,) or not bool(jnp.all(self.state_scale > 0)):
+            raise ValueError(f"state_scale must be {n} positive values; got {self.state_scale}.")
+        p = self.parameter_values()
+        for ph in self.phases:
+            if len(ph.controls) != m:
+                raise ValueError(
+                    f"phase '{ph.name}' has {len(ph.controls)} control laws but the problem has {m} "
+                    f"control channels {self.control_names}; give one law per channel."
+                )
+            for law, cname in zip(ph.controls, self.control_names, strict=True):
+                if isinstance(law, GravityTurn) and law.angle is None:
+                    raise ValueError(
+                        f"phase '{ph.name}', control '{cname}': GravityTurn has no velocity angle to "
+                        f"follow; give GravityTurn(angle=fn) with fn(t, x, p) the flight-path angle."
+                    )
+            if not (ph.duration > 0 and math.isfinite(ph.duration)):
+                raise ValueError(f"phase '{ph.name}': duration must be positive; got {ph.duration}.")
+            if ph.duration_bounds is not None:
+                lo, hi = ph.duration_bounds
+                if not (0 <= lo <= ph.duration <= hi):
+                    raise ValueError(
+                        f"phase '{ph.name}': duration guess {ph.duration} must lie in duration_bounds "
+                        f"{ph.duration_bounds} with lower >= 0."
+                    )
+            out = jax.eval_shape(ph.dynamics, 0.0, self.x0, jnp.zeros(m), p)
+            if getattr(out, "shape", None) != (n,):
+                raise ValueError(
+                    f"phase '{ph.name}': dynamics returns shape {getattr(out, 'shape', out)} but the "
+                    f"problem has {n} states {self.state_names}; f(t, x, u, p) must return ({n},)."
+                )
+
+    @property
+    def num_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def num_controls(self) -> int:
+        return len(self.control_names)
+
+    def phase_index(self, name: str) -> int:
+        """Index of the phase called `name`.
+
+        Raises:
+            ValueError: if there is no such phase.
+        """
+        for i, ph in enumerate(self.phases):
+            if ph.name == name:
+                return i
+        raise ValueError(f"unknown phase '{name}'; the phases are {[ph.name for ph in self.phases]}.")
+
+    def parameter(self, name: str) -> Parameter:
+        """The parameter called `name`.
+
+        Raises:
+            ValueError: if there is no such parameter.
+        """
+        for par in self.parameters:
+            if par.name == name:
+                return par
+        raise ValueError(
+            f"unknown parameter '{name}'; the parameters are {[q.name for q in self.parameters]}."
+        )
+
+    def parameter_values(self) -> dict:
+        """The parameter dict at the initial guess."""
+        return {par.name: jnp.asarray(par.value, dtype=float) for par in self.parameters}
+
+    def replace_phase(self, name: str, **changes) -> Problem:
+        """A copy with fields of one phase replaced (e.g. its control laws)."""
+        i = self.phase_index(name)
+        ph = self.phases[i]
+        new = Phase(
+            name=ph.name,
+            dynamics=changes.pop("dynamics", ph.dynamics),
+            controls=tuple(changes.pop("controls", ph.controls)),
+            duration=changes.pop("duration", ph.duration),
+            duration_bounds=changes.pop("duration_bounds", ph.duration_bounds),
+        )
+        if changes:
+            raise ValueError(f"unknown Phase fields {sorted(changes)}.")
+        phases = self.phases[:i] + (new,) + self.phases[i + 1 :]
+        return Problem(
+            phases,
+            self.state_names,
+            self.control_names,
+            self.x0,
+            self.objective,
+            self.equality,
+            self.inequality,
+            self.parameters,
+            self.t0,
+            self.state_scale,
+            self.time_scale,
+            self.control_continuity,
+        )
+
+
+def control_links(problem: Problem) -> list[tuple[int, int]]:
+    """(phase i, channel c) pairs whose control must be continuous from phase i to phase i + 1."""
+    if not problem.control_continuity:
+        return []
+    links = []
+    for i in range(len(problem.phases) - 1):
+        for c in range(problem.num_controls):
+            left, right = problem.phases[i].controls[c], problem.phases[i + 1].controls[c]
+            if left.num_params(2) + right.num_params(2) > 0:
+                links.append((i, c))
+    return links
+
+
+def fixed_point_guess(problem: Problem, law_params, end_controls) -> list[list[np.ndarray]]:
+    """Law parameters of a guess changed so that controls are continuous across phases.
+
+    Arguments:
+        law_params: per phase, per channel, the parameter arrays (NumPy).
+        end_controls: callable (law_params) -> (start controls (P, m), end controls (P, m)) from a
+            forward simulation.
+
+    Returns:
+        new law parameters: for each link the right-hand law starts where the left one ends, or, when
+        the right-hand law has no parameters (gravity turn), the left-hand law ends where it starts.
+    """
+    params = [[np.array(a, dtype=float) for a in per] for per in law_params]
+    u_start, u_end = end_controls(params)
+    for i, c in control_links(problem):
+        left, right = problem.phases[i].controls[c], problem.phases[i + 1].controls[c]
+        if right.num_params(2) > 0:
+            params[i + 1][c] = right.with_start(params[i + 1][c], float(u_end[i, c]))
+        else:
+            params[i][c] = left.with_end(params[i][c], float(u_start[i + 1, c]))
+    return params

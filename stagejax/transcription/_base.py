@@ -1,0 +1,501 @@
+"""What every transcription shares: the decision-vector layout, the NLP functions, the sparse Jacobian.
+
+Decision vector (non-dimensional), in this order:
+    free phase durations / time_scale | free parameters / scale | control-law parameters (radians as
+    given) per phase and channel | state points per phase, (points, n) / state_scale.
+
+Equality constraints: per phase, per segment, the transcription's defects (scaled by state_scale);
+then state continuity between phases, control continuity (Eq. 23), and the problem's equalities.
+Inequalities: the problem's inequalities (<= 0).
+
+Sparsity exploited. A segment's defect rows depend only on the state points of that segment, the free
+control nodes at its two ends, the control-law parameters of its phase, the durations and the static
+parameters. Boundary rows (continuity, boundary conditions, inequalities) depend only on the first and
+last state point of each phase and on those same few global columns. From this pattern (built by index
+bookkeeping, not by probing) the columns are coloured greedily so that no two columns of one colour share
+a row; the Jacobian is then K forward-mode products (K = number of colours, about 3n + 40 instead of the
+~ 7 (N + 1) n columns) and is scattered back into a dense array.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ..problem._laws import Free
+from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess
+from ..problem._simulate import PhaseHistory, control_values, guess_parameters, simulate_phases
+
+
+class AbstractTranscription(eqx.Module):
+    """A way to turn the dynamics of each phase into algebraic defects on a mesh."""
+
+    segments: int | tuple[int, ...] = eqx.field(static=True)
+
+    def segments_per_phase(self, num_phases: int) -> tuple[int, ...]:
+        """Segment count of every phase.
+
+        Raises:
+            ValueError: if a count is not a positive integer or the tuple has the wrong length.
+        """
+        segs = (self.segments,) * num_phases if isinstance(self.segments, int) else tuple(self.segments)
+        if len(segs) != num_phases:
+            raise ValueError(
+                f"segments has {len(segs)} entries but the problem has {num_phases} phases; give one "
+                f"count per phase or a single integer."
+            )
+        for s in segs:
+            if not isinstance(s, int | np.integer) or s < 1:
+                raise ValueError(f"segments must be positive integers (>= 1); got {self.segments}.")
+        return segs
+
+    @abc.abstractmethod
+    def num_points(self, segments: int) -> int:
+        """Number of state points of a phase with this many segments."""
+
+    @abc.abstractmethod
+    def segment_points(self, segments: int, k: int) -> list[int]:
+        """Indices of the state points that the defects of segment k depend on."""
+
+    @abc.abstractmethod
+    def rows_per_segment(self, n: int) -> int:
+        """Number of defect rows of one segment."""
+
+    @abc.abstractmethod
+    def defects(self, problem: Problem, i: int, t_start, duration, X, law_params, p) -> Array:
+        """Scaled defects of phase i, shape (segments, rows_per_segment)."""
+
+    def point_taus(self, segments: int) -> np.ndarray:
+        """Normalised times of the state points (nodes; collocation adds midpoints)."""
+        return np.linspace(0.0, 1.0, self.num_points(segments))
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Where each group of unknowns lives in the decision vector (all slices are (start, size))."""
+
+    n: int
+    m: int
+    segments: tuple[int, ...]
+    points: tuple[int, ...]
+    free_durations: tuple[int, ...]
+    durations: tuple[int, int]
+    free_parameters: tuple[str, ...]
+    parameters: tuple[int, int]
+    laws: tuple[tuple[tuple[int, int], ...], ...]
+    states: tuple[tuple[int, int], ...]
+    size: int
+
+    def named_slices(self) -> dict[str, slice]:
+        """The decision vector's groups as slices: times, parameters, controls, states."""
+        first_law = (
+            self.laws[0][0][0] if self.laws and self.laws[0] else self.parameters[0] + self.parameters[1]
+        )
+        return {
+            "times": slice(self.durations[0], self.durations[0] + self.durations[1]),
+            "parameters": slice(self.parameters[0], self.parameters[0] + self.parameters[1]),
+            "controls": slice(first_law, self.states[0][0]),
+            "states": slice(self.states[0][0], self.size),
+        }
+
+
+class ColoredJacobian(eqx.Module):
+    """Seeds and scatter indices of a column-coloured sparse Jacobian."""
+
+    seeds: Array  # (K, n) one row per colour
+    rows: Array  # (nnz,)
+    cols: Array  # (nnz,)
+    colors: Array  # (nnz,) colour of each nonzero's column
+    num_rows: int = eqx.field(static=True)
+
+    @property
+    def num_colors(self) -> int:
+        return self.seeds.shape[0]
+
+    def __call__(self, fun, z: Array) -> Array:
+        """Dense Jacobian of `fun` at z from K forward-mode products."""
+        _, lin = jax.linearize(fun, z)
+        compressed = jax.vmap(lin)(self.seeds)
+        vals = compressed[self.colors, self.rows]
+        return jnp.zeros((self.num_rows, z.shape[0]), z.dtype).at[self.rows, self.cols].set(vals)
+
+
+def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
+    """Greedy column colouring (largest degree first) of a sparsity pattern given row by row."""
+    col_rows: list[list[int]] = [[] for _ in range(n)]
+    for r, cols in enumerate(row_cols):
+        for c in cols:
+            col_rows[c].append(r)
+    color = -np.ones(n, dtype=int)
+    row_colors: list[set[int]] = [set() for _ in row_cols]
+    for j in sorted(range(n), key=lambda j: -len(col_rows[j])):
+        forbidden = set().union(*(row_colors[r] for r in col_rows[j])) if col_rows[j] else set()
+        c = 0
+        while c in forbidden:
+            c += 1
+        color[j] = c
+        for r in col_rows[j]:
+            row_colors[r].add(c)
+    k = int(color.max()) + 1 if n else 0
+    seeds = np.zeros((k, n))
+    seeds[color, np.arange(n)] = 1.0
+    rows = np.concatenate([np.full(len(c), r) for r, c in enumerate(row_cols)] + [np.zeros(0, int)])
+    cols = np.concatenate([np.asarray(c, dtype=int) for c in row_cols] + [np.zeros(0, int)])
+    return ColoredJacobian(
+        jnp.asarray(seeds),
+        jnp.asarray(rows, dtype=jnp.int32),
+        jnp.asarray(cols, dtype=jnp.int32),
+        jnp.asarray(color[cols], dtype=jnp.int32),
+        len(row_cols),
+    )
+
+
+class Decoded(eqx.Module):
+    """The decision vector in physical units."""
+
+    durations: Array  # (P,)
+    t_start: Array  # (P,)
+    p: dict
+    law_params: list  # per phase, per channel
+    states: list  # per phase, (points, n)
+
+
+class PhaseTrajectory(eqx.Module):
+    """One phase on the transcription's mesh: times t (k,), states x (k, n), controls u (k, m)."""
+
+    name: str = eqx.field(static=True)
+    t: Array
+    x: Array
+    u: Array
+
+
+class Trajectory(eqx.Module):
+    """A trajectory in physical units: per-phase histories, durations, parameters and law parameters."""
+
+    phases: tuple[PhaseTrajectory, ...]
+    durations: Array
+    p: dict
+    law_params: list
+
+    @property
+    def phase_end_times(self) -> Array:
+        return jnp.stack([ph.t[-1] for ph in self.phases])
+
+
+class TranscribedProblem(eqx.Module):
+    """A problem transcribed into an NLP: functions of the non-dimensional decision vector z.
+
+    Build it with `transcribe(problem, transcription)`.
+    """
+
+    problem: Problem
+    method: AbstractTranscription
+    layout: Layout = eqx.field(static=True)
+    lower: Array
+    upper: Array
+    eq_pattern: ColoredJacobian
+    ineq_pattern: ColoredJacobian | None
+    num_eq: int = eqx.field(static=True)
+    num_ineq: int = eqx.field(static=True)
+
+    # -- decoding ---------------------------------------------------------------------------------
+    def decode(self, z: Array) -> Decoded:
+        """The decision vector in physical units."""
+        lay, prob = self.layout, self.problem
+        fixed = jnp.asarray([ph.duration for ph in prob.phases], dtype=float)
+        d0, dn = lay.durations
+        durations = fixed.at[jnp.asarray(lay.free_durations, dtype=int)].set(
+            z[d0 : d0 + dn] * prob.time_scale
+        )
+        t_start = prob.t0 + jnp.concatenate([jnp.zeros(1), jnp.cumsum(durations)[:-1]])
+        p0 = lay.parameters[0]
+        p = {}
+        j = 0
+        for par in prob.parameters:
+            if par.free:
+                p[par.name] = z[p0 + j] * par.scale
+                j += 1
+            else:
+                p[par.name] = jnp.asarray(par.value, dtype=float)
+        law_params = [[z[s : s + k] for s, k in per] for per in lay.laws]
+        states = [
+            z[s : s + k].reshape(npts, lay.n) * prob.state_scale
+            for (s, k), npts in zip(lay.states, lay.points, strict=True)
+        ]
+        return Decoded(durations, t_start, p, law_params, states)
+
+    def boundary(self, d: Decoded) -> Boundary:
+        """Times, states and controls at both ends of every phase."""
+        prob = self.problem
+        x_start = jnp.stack([X[0] for X in d.states])
+        x_end = jnp.stack([X[-1] for X in d.states])
+        t_end = d.t_start + d.durations
+        u_start = jnp.stack(
+            [
+                control_values(prob, i, d.law_params[i], 0.0, d.t_start[i], x_start[i], d.p)
+                for i in range(len(d.states))
+            ]
+        )
+        u_end = jnp.stack(
+            [
+                control_values(prob, i, d.law_params[i], 1.0, t_end[i], x_end[i], d.p)
+                for i in range(len(d.states))
+            ]
+        )
+        return Boundary(d.t_start, t_end, x_start, x_end, u_start, u_end, d.p)
+
+    # -- NLP functions ----------------------------------------------------------------------------
+    def objective(self, z: Array) -> Array:
+        """Objective of the problem at z."""
+        return self.problem.objective(self.boundary(self.decode(z)))
+
+    def eq(self, z: Array) -> Array:
+        """All equality constraints (defects, continuity, the problem's equalities), scaled."""
+        prob = self.problem
+        d = self.decode(z)
+        b = self.boundary(d)
+        parts = [
+            self.method.defects(
+                prob, i, d.t_start[i], d.durations[i], d.states[i], d.law_params[i], d.p
+            ).ravel()
+            for i in range(len(prob.phases))
+        ]
+        if len(prob.phases) > 1:
+            parts.append(((b.x_start[1:] - b.x_end[:-1]) / prob.state_scale).ravel())
+        links = control_links(prob)
+        if links:
+            parts.append(jnp.stack([b.u_start[i + 1, c] - b.u_end[i, c] for i, c in links]))
+        if prob.equality is not None:
+            parts.append(jnp.atleast_1d(prob.equality(b)))
+        return jnp.concatenate(parts)
+
+    def ineq(self, z: Array) -> Array:
+        """The problem's inequalities (<= 0) at z."""
+        b = self.boundary(self.decode(z))
+        if self.problem.inequality is None:
+            return jnp.zeros(0)
+        return jnp.atleast_1d(self.problem.inequality(b))
+
+    def eq_jac(self, z: Array) -> Array:
+        """Jacobian of `eq` (dense), computed from the coloured sparsity pattern."""
+        return self.eq_pattern(self.eq, z)
+
+    def ineq_jac(self, z: Array) -> Array:
+        """Jacobian of `ineq` (dense)."""
+        if self.ineq_pattern is None:
+            return jnp.zeros((0, z.shape[0]))
+        return self.ineq_pattern(self.ineq, z)
+
+    @property
+    def nlp(self):
+        """The NLP container for a solver (objective, constraints, bounds, structured Jacobians)."""
+        from ..nlp import NLP
+
+        has_ineq = self.num_ineq > 0
+        return NLP(
+            objective=self.objective,
+            eq=self.eq,
+            ineq=self.ineq if has_ineq else None,
+            lower=self.lower,
+            upper=self.upper,
+            eq_jac=self.eq_jac,
+            ineq_jac=self.ineq_jac if has_ineq else None,
+        )
+
+    # -- conversions ------------------------------------------------------------------------------
+    def encode(self, durations, p: dict, law_params, states) -> Array:
+        """The decision vector of a trajectory given in physical units (inverse of `decode`)."""
+        lay, prob = self.layout, self.problem
+        parts = [jnp.asarray([durations[i] / prob.time_scale for i in lay.free_durations], dtype=float)]
+        parts.append(
+            jnp.asarray([p[par.name] / par.scale for par in prob.parameters if par.free], dtype=float)
+        )
+        for per in law_params:
+            for a in per:
+                parts.append(jnp.asarray(a, dtype=float).ravel())
+        for X in states:
+            parts.append((jnp.asarray(X) / prob.state_scale).ravel())
+        return jnp.concatenate(parts)
+
+    def unpack(self, z: Array) -> Trajectory:
+        """The trajectory (times, states, controls per phase) in physical units."""
+        prob = self.problem
+        d = self.decode(z)
+        phases = []
+        for i, ph in enumerate(prob.phases):
+            taus = jnp.asarray(self.method.point_taus(self.layout.segments[i]))
+            ts = d.t_start[i] + d.durations[i] * taus
+            us = jax.vmap(lambda tau, t, x, i=i: control_values(prob, i, d.law_params[i], tau, t, x, d.p))(
+                taus, ts, d.states[i]
+            )
+            phases.append(PhaseTrajectory(ph.name, ts, d.states[i], us))
+        return Trajectory(tuple(phases), d.durations, d.p, d.law_params)
+
+    def guess(self, passes: int = 3) -> Array:
+        """Initial guess: a forward simulation of the control laws' guessed parameters (diffrax).
+
+        Before the final simulation, `passes` fixed-point passes make the guessed controls continuous
+        across phases (e.g. the end of a linear pitch-over set to the gravity-turn angle that follows).
+        """
+        prob, lay = self.problem, self.layout
+        nodes = [s + 1 for s in lay.segments]
+        durations, law_params, p = guess_parameters(prob, nodes)
+        taus = tuple(jnp.asarray(self.method.point_taus(s)) for s in lay.segments)
+
+        def run(params):
+            hist, _ = simulate_phases(prob, jnp.asarray(durations), params, p, prob.x0, taus)
+            return hist
+
+        for _ in range(passes):
+            hist = run(law_params)
+            u_start = np.stack([np.asarray(h.u[0]) for h in hist])
+            u_end = np.stack([np.asarray(h.u[-1]) for h in hist])
+            law_params = fixed_point_guess(prob, law_params, lambda _, a=u_start, b=u_end: (a, b))
+        hist = run(law_params)
+        return self.encode(durations, p, law_params, [h.x for h in hist])
+
+    def guess_history(self, z: Array) -> list[PhaseHistory]:
+        """Phase histories of the trajectory at z (same as `unpack`, as PhaseHistory objects)."""
+        traj = self.unpack(z)
+        return [PhaseHistory(ph.name, ph.t, ph.x, ph.u) for ph in traj.phases]
+
+
+def transcribe(problem: Problem, transcription: AbstractTranscription) -> TranscribedProblem:
+    """Transcribe a problem into an NLP with the given method.
+
+    Arguments:
+        problem: the optimal control problem.
+        transcription: `HermiteSimpson(...)` or `MultipleShooting(...)`.
+
+    Returns:
+        The TranscribedProblem: NLP functions of z, bounds, the structured Jacobian, `unpack`, `guess`.
+
+    Raises:
+        ValueError: on a bad segment count.
+    """
+    P = len(problem.phases)
+    n, m = problem.num_states, problem.num_controls
+    segs = transcription.segments_per_phase(P)
+    points = tuple(transcription.num_points(s) for s in segs)
+    lower, upper = [], []
+
+    free_durations = tuple(i for i, ph in enumerate(problem.phases) if ph.free_duration)
+    for i in free_durations:
+        lo, hi = problem.phases[i].duration_bounds
+        lower.append(lo / problem.time_scale)
+        upper.append(hi / problem.time_scale)
+    offset = len(free_durations)
+    durations_slice = (0, offset)
+
+    free_params = tuple(par.name for par in problem.parameters if par.free)
+    for par in problem.parameters:
+        if par.free:
+            lower.append(par.lower / par.scale)
+            upper.append(par.upper / par.scale)
+    params_slice = (offset, len(free_params))
+    offset += len(free_params)
+
+    laws = []
+    for ph, s in zip(problem.phases, segs, strict=True):
+        per = []
+        for law in ph.controls:
+            k = law.num_params(s + 1)
+            lo, hi = law.param_bounds(s + 1)
+            lower.extend(lo)
+            upper.extend(hi)
+            per.append((offset, k))
+            offset += k
+        laws.append(tuple(per))
+
+    states = []
+    for npts in points:
+        states.append((offset, npts * n))
+        lower.extend([-np.inf] * (npts * n))
+        upper.extend([np.inf] * (npts * n))
+        offset += npts * n
+
+    layout = Layout(
+        n,
+        m,
+        segs,
+        points,
+        free_durations,
+        durations_slice,
+        free_params,
+        params_slice,
+        tuple(laws),
+        tuple(states),
+        offset,
+    )
+
+    # Sparsity pattern, by index bookkeeping (see the module docstring).
+    global_cols = list(range(params_slice[0] + params_slice[1]))
+    phase_law_cols, free_nodes = [], []
+    for i, ph in enumerate(problem.phases):
+        cols, nodes = [], []
+        for law, (s0, k) in zip(ph.controls, laws[i], strict=True):
+            if isinstance(law, Free):
+                nodes.append(np.arange(s0, s0 + k))
+            else:
+                cols.extend(range(s0, s0 + k))
+        phase_law_cols.append(cols)
+        free_nodes.append(nodes)
+
+    def point_cols(i, j):
+        s0 = states[i][0] + j * n
+        return list(range(s0, s0 + n))
+
+    rps = transcription.rows_per_segment(n)
+    eq_rows: list[np.ndarray] = []
+    for i, s in enumerate(segs):
+        for k in range(s):
+            cols = global_cols + phase_law_cols[i]
+            for nodes in free_nodes[i]:
+                cols += [int(nodes[k]), int(nodes[k + 1])]
+            for j in transcription.segment_points(s, k):
+                cols += point_cols(i, j)
+            row = np.unique(np.asarray(cols, dtype=int))
+            eq_rows.extend([row] * rps)
+
+    bcols = list(global_cols)
+    for i in range(P):
+        bcols += phase_law_cols[i]
+        for nodes in free_nodes[i]:
+            bcols += [int(nodes[0]), int(nodes[-1])]
+        bcols += point_cols(i, 0) + point_cols(i, points[i] - 1)
+    brow = np.unique(np.asarray(bcols, dtype=int))
+
+    draft = TranscribedProblem(
+        problem,
+        transcription,
+        layout,
+        jnp.asarray(lower, dtype=float),
+        jnp.asarray(upper, dtype=float),
+        color_pattern(eq_rows, offset),
+        None,
+        0,
+        0,
+    )
+    z = jnp.zeros(offset)
+    num_eq = jax.eval_shape(draft.eq, z).shape[0]
+    num_ineq = jax.eval_shape(draft.ineq, z).shape[0]
+    n_boundary_eq = num_eq - len(eq_rows)
+    eq_pattern = color_pattern(eq_rows + [brow] * n_boundary_eq, offset)
+    ineq_pattern = color_pattern([brow] * num_ineq, offset) if num_ineq else None
+    return TranscribedProblem(
+        problem,
+        transcription,
+        layout,
+        draft.lower,
+        draft.upper,
+        eq_pattern,
+        ineq_pattern,
+        num_eq,
+        num_ineq,
+    )
