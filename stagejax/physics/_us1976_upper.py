@@ -75,7 +75,7 @@ BREAKS = (Z7, Z8, 95.0, 97.0, 100.0, Z9, 115.0, Z10, 150.0, Z11, Z12)
 #: Table altitudes [km]: fine where the temperature profile bends (86-150 km), coarser above.
 TABLE_Z_KM = np.concatenate(
     [
-        np.arange(86.0, 130.0, 0.5),
+        np.arange(86.0, 130.0, 0.25),
         np.arange(130.0, 200.0, 1.0),
         np.arange(200.0, 300.0, 2.5),
         np.arange(300.0, 1000.0 + 1e-9, 5.0),
@@ -237,7 +237,7 @@ def main():
     """Print the table as the Python literal pasted into `stagejax.physics.atmosphere`."""
     print("_UPPER_TABLE = (  # Z [km], T [K], P [Pa], rho [kg/m^3]")
     for z, t, p, rho in table():
-        print(f"    ({z:.1f}, {t:.7f}, {p:.9e}, {rho:.9e}),")
+        print(f"    ({z:.2f}, {t:.7f}, {p:.9e}, {rho:.9e}),")
     print(")")
 
 
