@@ -1,7 +1,7 @@
 """Tests of stagejax.physics.atmosphere against the U.S. Standard Atmosphere, 1976 (NOAA/NASA/USAF 1976).
 
-Reference numbers are the standard's published values (Table I in geometric altitude, Table 4 for the
-layer bases), typed in from the publication, not produced by this implementation.
+Reference numbers are the standard's published values (its main table in geometric altitude, and the
+base pressures of the seven layers), typed in from the publication, not produced by this implementation.
 """
 
 import equinox as eqx
@@ -12,7 +12,7 @@ import pytest
 
 from stagejax.physics.atmosphere import R0, Atmosphere, us1976
 
-# Geometric altitude [km]: (T [K], P [Pa], rho [kg/m^3]) as printed in the standard's Table I.
+# Geometric altitude [km]: (T [K], P [Pa], rho [kg/m^3]) as printed in the standard's table.
 # 0-86 km: T to 3 decimals, P and rho to 5 significant digits.
 PUBLISHED_LOWER = {
     0.0: (288.150, 1.01325e5, 1.2250e0),
@@ -51,7 +51,7 @@ PUBLISHED_UPPER = {
     1000.0: (1000.00, 7.5138e-9, 3.561e-15),
 }
 
-# Table 4: geopotential base altitude [m'] and base pressure [Pa] of each layer (7 significant digits).
+# Geopotential base altitude [m'] and base pressure [Pa] of each layer, as printed (7 significant digits).
 PUBLISHED_BASE_PRESSURE = {
     0.0: 101325.0,
     11000.0: 22632.06,
@@ -63,7 +63,7 @@ PUBLISHED_BASE_PRESSURE = {
     84852.0: 0.3733836,
 }
 
-# Speed of sound [m/s] from Table I (5 significant digits); the standard defines it up to 86 km.
+# Speed of sound [m/s] as printed (5 significant digits); the standard defines it up to 86 km.
 PUBLISHED_SPEED_OF_SOUND = {0.0: 340.29, 11.0: 295.15, 20.0: 295.07, 50.0: 329.80, 86.0: 274.10}
 
 
@@ -87,7 +87,7 @@ def test_lower_atmosphere_matches_published_table(z_km):
 
 
 @pytest.mark.parametrize("h_base", sorted(PUBLISHED_BASE_PRESSURE))
-def test_layer_base_pressures_match_table_4(h_base):
+def test_layer_base_pressures_match_published_values(h_base):
     # The base pressures are derived here from P0 by the layer formulas; the standard prints the same
     # derivation to 7 significant digits, so the agreement must be to the rounding of the 7th digit.
     z = R0 * h_base / (R0 - h_base)
@@ -97,16 +97,16 @@ def test_layer_base_pressures_match_table_4(h_base):
 @pytest.mark.parametrize("z_km", sorted(PUBLISHED_UPPER))
 def test_upper_atmosphere_matches_published_table(z_km):
     # Above 86 km the values come from integrating the standard's species diffusion equations
-    # (_us1976_upper), which reproduces the printed table to 0.1 % (largest: rho at 1000 km, -0.08 %, the
-    # residual of the 1976 numerical integration), plus an interpolation error below 0.03 % between
-    # table rows. 0.2 % covers both with margin and is still well inside the 4-digit printed precision
-    # of the density at its coarsest (0.5 unit of 1.000 in the 4th digit is 0.05 %, so 4x that).
-    # Temperature is an explicit formula: 0.01 K is two units of the printed last decimal.
+    # (_us1976_upper). The test altitudes are table rows, so no interpolation error enters here (that is
+    # tested separately below). The printed P has 5 digits (rounding <= 5e-5 relative) and the 1976
+    # integration itself differs from a converged one by a few 1e-5: 2e-4. The printed rho has 4 digits,
+    # whose rounding alone reaches 5e-4 relative (1.0005 vs 1.000): 6e-4. Temperature is an explicit
+    # formula: 0.01 K is two units of the printed last decimal.
     t_ref, p_ref, rho_ref = PUBLISHED_UPPER[z_km]
     atm = us1976(_km(z_km))
     assert abs(float(atm.temperature) - t_ref) < 0.01
-    assert float(atm.pressure) == pytest.approx(p_ref, rel=2e-3)
-    assert float(atm.density) == pytest.approx(rho_ref, rel=2e-3)
+    assert float(atm.pressure) == pytest.approx(p_ref, rel=2e-4)
+    assert float(atm.density) == pytest.approx(rho_ref, rel=6e-4)
 
 
 @pytest.mark.parametrize("z_km", sorted(PUBLISHED_SPEED_OF_SOUND))
@@ -214,7 +214,8 @@ def test_shipped_table_is_the_generators_output():
 
 def test_interpolation_error_between_table_rows_is_small():
     # Against the generator's model itself at the midpoints of every table interval: the interpolation
-    # (linear in T, log-linear in P and rho) errs by at most 0.05 K and 0.03 %; bounds with margin.
+    # (linear in T, log-linear in P and rho) errs by at most 0.05 K (near 110 km, where the elliptical
+    # segment bends most) and 0.02 % (largest second derivative of log rho times spacing^2 / 8).
     pytest.importorskip("scipy")
     from stagejax.physics import _us1976_upper, atmosphere
 
@@ -222,6 +223,6 @@ def test_interpolation_error_between_table_rows_is_small():
     mid = 0.5 * (rows[1:] + rows[:-1])
     exact = _us1976_upper.table(mid)
     atm = us1976(jnp.asarray(mid) * 1000.0)
-    assert np.max(np.abs(np.asarray(atm.temperature) - exact[:, 1])) < 0.1
-    np.testing.assert_allclose(np.asarray(atm.pressure), exact[:, 2], rtol=5e-4)
-    np.testing.assert_allclose(np.asarray(atm.density), exact[:, 3], rtol=5e-4)
+    assert np.max(np.abs(np.asarray(atm.temperature) - exact[:, 1])) < 0.06
+    np.testing.assert_allclose(np.asarray(atm.pressure), exact[:, 2], rtol=3e-4)
+    np.testing.assert_allclose(np.asarray(atm.density), exact[:, 3], rtol=3e-4)

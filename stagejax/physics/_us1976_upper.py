@@ -1,13 +1,14 @@
 """Generator of the 86-1000 km table of the U.S. Standard Atmosphere, 1976.
 
 Source: NOAA, NASA, USAF, *U.S. Standard Atmosphere, 1976*, NOAA-S/T 76-1562 (U.S. Government Printing
-Office, Washington D.C., 1976), Part 1, sections 1.2.5 and 1.3 ("the high-altitude model").
+Office, Washington D.C., 1976), Part 1, the high-altitude (86-1000 km) model.
 
 Above 86 km the standard defines the atmosphere through its kinetic temperature T(Z) (four segments in
-geometric altitude Z, eqs. 25-32) and through the number densities of N2, O, O2, Ar, He and H, which follow
-from the vertical diffusion equations (eqs. 33-39) with the tabulated coefficients (Tables 6 and 7) and the
-86 km (and, for H, 500 km) boundary values (Table 9 and section 1.3.6). Pressure and density then follow
-from P = n k T and rho = sum(n_i M_i) / N_A (eqs. 33 and 42).
+geometric altitude Z: isothermal, elliptical, linear, exponential; eqs. 25-32) and through the number
+densities of N2, O, O2, Ar, He and H, which follow from the vertical diffusion equations (with f_i of
+eq. 36, the vertical-flow terms of eq. 37, hydrogen by eqs. 39-40), the diffusion coefficients of
+Tables 6 and 7 and the boundary values at 86 km (Table 9) and, for H, at 500 km. Pressure and density then
+follow from P = n k T and rho = sum(n_i M_i) / N_A.
 
 This module integrates those equations with scipy (numpy only; it is never imported by the library at run
 time) and prints the table that `stagejax.physics.atmosphere` interpolates::
@@ -16,12 +17,14 @@ time) and prints the table that `stagejax.physics.atmosphere` interpolates::
 
 Choices where the standard's text leaves room, stated so that the table can be checked:
 
-* N2 uses the mixed-gas law with M = M0 from 86 to 100 km and M = M(N2) above 100 km (eq. 33a); the
-  mean molecular weight in the eddy terms of the other species is the same piecewise M.
-* The molecular-diffusion coefficient D_i = a_i / n (T / 273.15)^b_i (eq. 34) uses n = n(N2) for O and O2
-  and n = n(N2) + n(O) + n(O2) for Ar and He; for H (eq. 39) n is the sum of the five other species.
-* The eddy coefficient K is 120 m^2/s to 95 km, K7 exp(1 - 400 / (400 - (Z - 95)^2)) to 115 km, 0 above
-  (eq. 35); the vertical-flow terms of eq. 37 are used to 150 km (they are below 1e-9 km^-1 there), with
+* N2 follows the mixed-gas law with M = M0 from 86 to 100 km and M = M(N2) above 100 km.
+* O and O2 diffuse through N2, Ar and He through N2 + O + O2: that background gas sets both the n of the
+  molecular-diffusion coefficient D_i = a_i / n (T / 273.15)^b_i and, above 100 km, the mean molecular
+  weight M of the eddy term (M(N2), resp. the N2 + O + O2 mean); below 100 km M = M0 for all, as for N2.
+  For H, n is the sum of the five other species. (Using M(N2) for Ar and He as well moves P and rho at
+  1000 km by 0.07 % away from the published table.)
+* The eddy coefficient K is 120 m^2/s to 95 km, K7 exp(1 - 400 / (400 - (Z - 95)^2)) to 115 km and 0
+  above; the vertical-flow terms of eq. 37 are used to 150 km (they are below 1e-9 km^-1 there), with
   O's second term only below 97 km.
 * H is zero below 150 km; from 150 to 500 km it carries the escape flux phi = 7.2e11 m^-2 s^-1 (eq. 39)
   and above 500 km it is in diffusive equilibrium, with n(H) = 8.0e10 m^-3 at 500 km.
@@ -32,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-# Constants of the standard (Table 2 and section 1.2), SI units unless a name says km.
+# Adopted constants of the standard, SI units unless a name says km.
 G0 = 9.80665  # m/s^2
 R0_KM = 6356.766  # km, effective earth radius of the geopotential conversion
 R_STAR = 8.31432e3  # J/(kmol K)
@@ -76,7 +79,7 @@ BREAKS = (Z7, Z8, 95.0, 97.0, 100.0, Z9, 115.0, Z10, 150.0, Z11, Z12)
 TABLE_Z_KM = np.concatenate(
     [
         np.arange(86.0, 130.0, 0.25),
-        np.arange(130.0, 200.0, 1.0),
+        np.arange(130.0, 200.0, 0.5),
         np.arange(200.0, 300.0, 2.5),
         np.arange(300.0, 1000.0 + 1e-9, 5.0),
     ]
@@ -113,17 +116,12 @@ def gravity(z):
 
 
 def eddy_diffusion(z):
-    """Eddy-diffusion coefficient K [m^2/s] at z [km] (standard eq. 35)."""
+    """Eddy-diffusion coefficient K [m^2/s] at z [km] of the standard's high-altitude model."""
     if z < 95.0:
         return K7_EDDY
     if z >= 115.0:
         return 0.0
     return K7_EDDY * np.exp(1.0 - 400.0 / (400.0 - (z - 95.0) ** 2))
-
-
-def mixing_molar_mass(z):
-    """Mean molecular weight [kg/kmol] in the N2 law and the eddy terms (standard eqs. 33a, 36)."""
-    return M0 if z <= 100.0 else MOLAR_MASS["N2"]
 
 
 def flow_term(species, z):
@@ -138,21 +136,34 @@ def flow_term(species, z):
 
 
 def _heavy_species_rhs(z, log_n):
-    """d ln n_i / dZ [1/km] for N2, O, O2, Ar, He (standard eqs. 33-37)."""
+    """d ln n_i / dZ [1/km] for N2, O, O2, Ar, He (diffusion equations, f_i of standard eq. 36)."""
     n = np.exp(log_n)
     t = float(temperature(z))
     dlog_t = float(temperature_gradient(z)) / t  # 1/km
     g = gravity(z)
     kk = eddy_diffusion(z)
-    m_mix = mixing_molar_mass(z)
     per_km = 1.0e3 * g / (R_STAR * t)  # g / (R* T) in kmol/kg per km
+    n2_o_o2 = n[0] + n[1] + n[2]
+    mixed = z <= 100.0
+    m_n2 = M0 if mixed else MOLAR_MASS["N2"]
+    m_n2_o_o2 = (
+        M0
+        if mixed
+        else (n[0] * MOLAR_MASS["N2"] + n[1] * MOLAR_MASS["O"] + n[2] * MOLAR_MASS["O2"]) / n2_o_o2
+    )
+    background = {
+        "O": (n[0], m_n2),
+        "O2": (n[0], m_n2),
+        "Ar": (n2_o_o2, m_n2_o_o2),
+        "He": (n2_o_o2, m_n2_o_o2),
+    }
     out = np.empty(5)
-    out[0] = -dlog_t - per_km * m_mix
-    background = {"O": n[0], "O2": n[0], "Ar": n[0] + n[1] + n[2], "He": n[0] + n[1] + n[2]}
+    out[0] = -dlog_t - per_km * m_n2
     for k, s in enumerate(("O", "O2", "Ar", "He"), start=1):
-        d = A_DIFF[s] / background[s] * (t / 273.15) ** B_DIFF[s]
+        n_background, m_background = background[s]
+        d = A_DIFF[s] / n_background * (t / 273.15) ** B_DIFF[s]
         frac = d / (d + kk)
-        f = per_km * frac * (MOLAR_MASS[s] + m_mix * kk / d) + frac * ALPHA[s] * dlog_t
+        f = per_km * frac * (MOLAR_MASS[s] + m_background * kk / d) + frac * ALPHA[s] * dlog_t
         out[k] = -dlog_t - f - flow_term(s, z)
     return out
 
