@@ -1,0 +1,765 @@
+"""ESGRA: Miele's sequential gradient-restoration algorithm, extended to simple bounds and inequalities.
+
+The algorithm alternates a gradient phase (a step along the projection of grad f onto the tangent space of
+the constraints, sized by quadratic interpolation of the augmented function F = f + lambda^T c) and a
+restoration phase (minimum-norm Gauss-Newton corrections dx = -beta A^T (A A^T)^{-1} c until
+P = |c|^2 <= eps_P). Simple bounds are honoured by scaling every step so that the iterate stays in the box
+and by an active set of variables held at their bounds; inequalities d(x) <= 0 become d(x) + s = 0 with
+slacks s >= 0 (da Silveira and da Silva Fernandes 2023, "SGRA and its extension" in the staging paper; Miele,
+Huang and Heideman 1969 for SGRA). The practical choices follow the measured recipe in
+shared/reference/sgra.md.
+
+Everything is one `lax.while_loop` over gradient cycles (init / step / terminate / postprocess), with
+nested loops for the trial steps of a cycle, the restoration iterations and the restoration step halving,
+so the solve is jittable and vmappable over batches of NLPs whose callables are PyTrees.
+"""
+
+from collections.abc import Callable
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+from jax import lax
+from jaxtyping import Array
+
+from ._nlp import NLP
+from ._solution import History, Multipliers, Solution, Status
+
+__all__ = ["ESGRA", "minimize"]
+
+# Halvings of the restoration step before a restoration iteration counts as having failed to decrease P.
+_MAX_BETA_HALVINGS = 30
+
+
+class ESGRA(eqx.Module):
+    """Options of the extended sequential gradient-restoration algorithm (static: a change recompiles).
+
+    P = |c(x)|^2 (with slack-augmented inequalities) measures infeasibility and
+    Q = |grad f + A^T lambda|^2 over the free variables measures optimality; both are absolute, so they
+    presume a problem scaled to O(1) (non-dimensional units).
+
+    Arguments:
+        eps_p: feasibility tolerance on P. Keep it tight (sgra.md: with 1e-14 the gradient phase exploits the
+            allowed violation and stalls; 1e-20 does not).
+        eps_q: optimality tolerance on Q.
+        max_cycles: maximum number of gradient cycles.
+        max_restorations: maximum number of trial steps per cycle; each failed trial (restoration failed or
+            f did not decrease) halves the gradient step size.
+        max_restoration_steps: maximum iterations of one restoration inside a cycle.
+        max_initial_restoration_steps: maximum iterations of the first restoration from the guess.
+        stall_limit: a restoration fails when P has not halved in this many consecutive iterations.
+        conjugate_gradient: use the conjugate-gradient direction (Fletcher-Reeves gamma = Q / Q_prev, kept
+            tangent, restarted when the free set changes or it is not a descent direction).
+        step_rule: "quadratic" (two quadratic interpolations of F along the direction, sgra.md) or
+            "backtracking" (the trial step only, halved until restoration succeeds with a lower f).
+        ridge: ridge added to the unit-diagonal (Jacobi-scaled) matrix A_F A_F^T before its Cholesky
+            factorisation; it regularises rank deficiency (rows whose free variables are all held).
+        first_step_fraction: the first trial step is the one whose first-order decrease of f is this
+            fraction of |f|; later trial steps are twice the last accepted step.
+        jacobian_refresh: within a restoration the Jacobian is frozen and re-evaluated only when a step
+            reduces P by less than this factor (or the free set changes).
+        verbose: print one line per cycle with `jax.debug.print`.
+
+    Raises:
+        ValueError: for an unknown step rule or a non-positive tolerance or count.
+    """
+
+    eps_p: float = eqx.field(static=True, default=1e-20)
+    eps_q: float = eqx.field(static=True, default=1e-10)
+    max_cycles: int = eqx.field(static=True, default=200)
+    max_restorations: int = eqx.field(static=True, default=10)
+    max_restoration_steps: int = eqx.field(static=True, default=20)
+    max_initial_restoration_steps: int = eqx.field(static=True, default=100)
+    stall_limit: int = eqx.field(static=True, default=3)
+    conjugate_gradient: bool = eqx.field(static=True, default=True)
+    step_rule: Literal["quadratic", "backtracking"] = eqx.field(static=True, default="quadratic")
+    ridge: float = eqx.field(static=True, default=1e-14)
+    first_step_fraction: float = eqx.field(static=True, default=0.01)
+    jacobian_refresh: float = eqx.field(static=True, default=0.25)
+    verbose: bool = eqx.field(static=True, default=False)
+
+    def __check_init__(self):
+        if self.step_rule not in ("quadratic", "backtracking"):
+            raise ValueError(f"ESGRA(step_rule={self.step_rule!r}): use 'quadratic' or 'backtracking'.")
+        for name in ("eps_p", "eps_q", "ridge", "first_step_fraction", "jacobian_refresh"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ESGRA({name}={getattr(self, name)!r}) must be positive.")
+        for name in (
+            "max_cycles",
+            "max_restorations",
+            "max_restoration_steps",
+            "max_initial_restoration_steps",
+            "stall_limit",
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"ESGRA({name}={value!r}) must be a positive integer.")
+
+
+# --------------------------------------------------------------------------------------------------------
+# The augmented problem in z = (x, s): minimise f(x) s.t. g(z) = (c(x), d(x) + s) = 0, lb <= z <= ub.
+
+
+class _Functions:
+    """Closures over an NLP in the augmented variable z = (x, s); built inside the trace."""
+
+    def __init__(self, nlp: NLP, n: int, me: int, mi: int, dtype):
+        self.n, self.me, self.mi, self.dtype = n, me, mi, dtype
+        self.nlp = nlp
+
+    def x_of(self, z):
+        return z[: self.n]
+
+    def objective(self, z):
+        return jnp.asarray(self.nlp.objective(self.x_of(z)), self.dtype)
+
+    def eq(self, x):
+        if self.me == 0:
+            return jnp.zeros((0,), self.dtype)
+        return jnp.asarray(self.nlp.eq(x), self.dtype)
+
+    def ineq(self, x):
+        if self.mi == 0:
+            return jnp.zeros((0,), self.dtype)
+        return jnp.asarray(self.nlp.ineq(x), self.dtype)
+
+    def constraints(self, z):
+        x = self.x_of(z)
+        return jnp.concatenate([self.eq(x), self.ineq(x) + z[self.n :]])
+
+    def gradient(self, z):
+        return jax.grad(self.objective)(z)
+
+    def jacobian(self, z):
+        x = self.x_of(z)
+        n, me, mi = self.n, self.me, self.mi
+        if me == 0:
+            je = jnp.zeros((0, n), self.dtype)
+        elif self.nlp.eq_jac is not None:
+            je = jnp.asarray(self.nlp.eq_jac(x), self.dtype)
+        else:
+            je = jax.jacfwd(self.eq)(x)
+        if mi == 0:
+            ji = jnp.zeros((0, n), self.dtype)
+        elif self.nlp.ineq_jac is not None:
+            ji = jnp.asarray(self.nlp.ineq_jac(x), self.dtype)
+        else:
+            ji = jax.jacfwd(self.ineq)(x)
+        top = jnp.concatenate([je, jnp.zeros((me, mi), self.dtype)], axis=1)
+        bottom = jnp.concatenate([ji, jnp.eye(mi, dtype=self.dtype)], axis=1)
+        return jnp.concatenate([top, bottom], axis=0)
+
+
+def _at_bounds(z, lb, ub):
+    """Masks of the variables sitting at their lower / upper bounds (to a few ulps, never looser)."""
+    tiny = 4 * jnp.finfo(z.dtype).eps
+    lo = jnp.isfinite(lb) & (z <= lb + tiny * jnp.maximum(1.0, jnp.abs(jnp.where(jnp.isfinite(lb), lb, 0))))
+    hi = jnp.isfinite(ub) & (z >= ub - tiny * jnp.maximum(1.0, jnp.abs(jnp.where(jnp.isfinite(ub), ub, 0))))
+    return lo, hi
+
+
+def _max_step(z, dz, lb, ub, free):
+    """Largest t >= 0 with lb <= z + t dz <= ub on the free variables, the blocking index and its bound."""
+    down = free & (dz < 0)
+    up = free & (dz > 0)
+    safe = jnp.where(down | up, dz, 1.0)
+    t = jnp.where(down, (lb - z) / safe, jnp.where(up, (ub - z) / safe, jnp.inf))
+    t = jnp.maximum(t, 0.0)
+    j = jnp.argmin(t)
+    return t[j], j, jnp.where(dz[j] < 0, lb[j], ub[j])
+
+
+def _move(z, dz, t, t_max, j, bound_j, lb, ub):
+    """z + t dz with t <= t_max; at t = t_max the blocking variable lands exactly on its bound.
+
+    Scaling the whole step (rather than clipping components) keeps its direction (sgra.md: clipping one by
+    one blew up); the final clip only removes round-off.
+    """
+    y = z + t * dz
+    y = jnp.where((t >= t_max) & (jnp.arange(z.shape[0]) == j), bound_j, y)
+    return jnp.clip(y, lb, ub)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Linear algebra: Cholesky of the Jacobi-scaled A_F A_F^T, with an optional rank-one update.
+
+
+class _Factor(eqx.Module):
+    """Solver for (A_F A_F^T + a a^T) y = b from one Cholesky factor (Sherman-Morrison for a a^T).
+
+    The matrix is scaled to unit diagonal, D M D, before factorisation: equivalent to normalising the rows
+    of A, which lowers its condition number (sgra.md).
+    """
+
+    chol: Array
+    scale: Array
+    v: Array
+    u: Array
+    denom: Array
+
+    def solve(self, b):
+        if b.shape[0] == 0:
+            return b
+        y = jsl.cho_solve((self.chol, True), self.scale * b)
+        y = y - self.u * (jnp.dot(self.v, y) / self.denom)
+        return self.scale * y
+
+    def add_column(self, a):
+        """The factor of M + a a^T, reusing this Cholesky factor (valid on a factor without an update)."""
+        if a.shape[0] == 0:
+            return self
+        v = self.scale * a
+        u = jsl.cho_solve((self.chol, True), v)
+        return _Factor(self.chol, self.scale, v, u, 1.0 + jnp.dot(v, u))
+
+
+def _factorize(jac, free, ridge):
+    """Factor of A_F A_F^T, A_F being the Jacobian columns of the free variables."""
+    m = jac.shape[0]
+    dtype = jac.dtype
+    if m == 0:
+        e = jnp.zeros((0,), dtype)
+        return _Factor(jnp.zeros((0, 0), dtype), e, e, e, jnp.ones((), dtype))
+    af = jac * free[None, :]
+    gram = af @ af.T
+    diag = jnp.diagonal(gram)
+    # A row whose free columns are all zero (every variable in it held) keeps scale 1 and then only the
+    # ridge on its diagonal: its correction is irrelevant since A_F^T sigma has no entry from that row.
+    scale = jnp.where(diag > 0, 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0)), 1.0)
+    scaled = scale[:, None] * gram * scale[None, :]
+    eye = jnp.eye(m, dtype=dtype)
+    chol = jnp.linalg.cholesky(scaled + ridge * eye)
+    # A numerically singular Gram matrix can still break the factorisation: retry with a stronger ridge.
+    chol = lax.cond(
+        jnp.all(jnp.isfinite(chol)),
+        lambda: chol,
+        lambda: jnp.linalg.cholesky(scaled + jnp.sqrt(ridge) * eye),
+    )
+    zero = jnp.zeros((m,), dtype)
+    return _Factor(chol, scale, zero, zero, jnp.ones((), dtype))
+
+
+# --------------------------------------------------------------------------------------------------------
+# Gradient phase.
+
+
+class _Gradient(eqx.Module):
+    """Gradient-phase quantities at a feasible point."""
+
+    jac: Array
+    factor: _Factor
+    free: Array
+    lam: Array
+    residual: Array  # grad f + A^T lambda on every variable (bound multipliers on held ones)
+    Q: Array
+    released: Array
+    direction: Array  # the step is -alpha * direction
+    slope: Array  # dF/dalpha at alpha = 0 (negative for a descent direction)
+
+
+def _gradient_phase(fn, opts: ESGRA, z, lb, ub, previous: _Gradient | None):
+    """Multipliers, optimality error Q and search direction at the feasible point z.
+
+    Every variable at a bound is held; the held one whose bound multiplier has the wrong sign most strongly
+    (largest |r_j| with -r_j pointing into the box) is released, one per cycle, and only when the
+    direction recomputed with it free still moves it inward (sgra.md).
+    """
+    grad = fn.gradient(z)
+    jac = fn.jacobian(z)
+    lo, hi = _at_bounds(z, lb, ub)
+    free0 = ~(lo | hi)
+    factor0 = _factorize(jac, free0, opts.ridge)
+    lam0 = -factor0.solve(jac @ (grad * free0))
+    r0 = grad + jac.T @ lam0
+
+    inward = ((lo & (r0 < 0)) | (hi & (r0 > 0))) & ~(lo & hi)
+    score = jnp.where(inward, r0**2, 0.0)
+    j = jnp.argmax(score)
+    wanted = score[j] > opts.eps_q
+    factor1 = factor0.add_column(jac[:, j])
+    free1 = free0.at[j].set(True)
+    lam1 = -factor1.solve(jac @ (grad * free1))
+    r1 = grad + jac.T @ lam1
+    released = wanted & jnp.where(lo[j], r1[j] < 0, r1[j] > 0)
+
+    factor, free, lam, r = jax.tree.map(
+        lambda a, b: jnp.where(released, a, b), (factor1, free1, lam1, r1), (factor0, free0, lam0, r0)
+    )
+    pg = r * free
+    Q = jnp.dot(pg, pg)
+
+    direction = pg
+    if opts.conjugate_gradient and previous is not None:
+        # Project the previous direction onto the current tangent space so that the new one stays tangent.
+        prev = previous.direction * free
+        prev = prev - free * (jac.T @ factor.solve(jac @ prev))
+        gamma = Q / previous.Q
+        candidate = pg + gamma * prev
+        restart = (
+            released
+            | jnp.any(free != previous.free)
+            | ~(jnp.dot(pg, candidate) > 0)
+            | ~jnp.isfinite(gamma)
+            | ~(previous.Q > 0)
+        )
+        direction = jnp.where(restart, pg, candidate)
+    slope = -jnp.dot(pg, direction)
+    return _Gradient(jac, factor, free, lam, r, Q, released, direction, slope)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Restoration phase.
+
+
+class _Restoration(eqx.Module):
+    """State of one restoration."""
+
+    # iterate
+    z: Array
+    g: Array
+    P: Array
+    # frozen linearisation
+    jac: Array
+    factor: _Factor
+    free: Array
+    fresh: Array  # jac was evaluated at z
+    refresh: Array  # re-evaluate jac and refactor before the next correction
+    # bookkeeping
+    steps: Array
+    stall: Array
+    jacobian_evaluations: Array
+    done: Array
+    ok: Array
+
+
+def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, max_steps):
+    """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g.
+
+    beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
+    the caller stay held; a free variable that a correction would push out through its bound becomes held
+    for the rest of this restoration. The Jacobian stays frozen while P falls at least by
+    `jacobian_refresh` per step. The restoration fails when P has not halved in `stall_limit` consecutive
+    iterations, when P cannot be decreased even with a fresh Jacobian, or after `max_steps` iterations.
+    """
+    P = jnp.dot(g, g)
+    converged = P <= opts.eps_p
+    state = _Restoration(
+        z=z,
+        g=g,
+        P=P,
+        jac=jac,
+        factor=factor,
+        free=free,
+        fresh=jnp.asarray(fresh),
+        refresh=jnp.asarray(False),
+        steps=jnp.asarray(0),
+        stall=jnp.asarray(0),
+        jacobian_evaluations=jnp.asarray(0),
+        done=converged | ~jnp.isfinite(P),
+        ok=converged,
+    )
+
+    def body(s: _Restoration) -> _Restoration:
+        def relinearise():
+            new_jac = fn.jacobian(s.z)
+            return new_jac, _factorize(new_jac, s.free, opts.ridge)
+
+        jac, factor = lax.cond(s.refresh, relinearise, lambda: (s.jac, s.factor))
+        fresh = s.fresh | s.refresh
+        dz = -(jac.T @ factor.solve(s.g)) * s.free
+
+        lo, hi = _at_bounds(s.z, lb, ub)
+        block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
+        blocked = jnp.any(block)
+        t_max, j, bound_j = _max_step(s.z, dz, lb, ub, s.free)
+
+        def trial(beta):
+            y = _move(s.z, dz, beta, t_max, j, bound_j, lb, ub)
+            gy = fn.constraints(y)
+            return y, gy, jnp.dot(gy, gy)
+
+        def not_decreased(c):
+            return ~(jnp.isfinite(c[4]) & (c[4] < s.P))
+
+        def halve(c):
+            k, beta, *_ = c
+            return (k + 1, 0.5 * beta, *trial(0.5 * beta))
+
+        beta0 = jnp.minimum(1.0, t_max)
+        carry = (jnp.asarray(0), beta0, *trial(beta0))
+        k, beta, y, gy, Py = lax.while_loop(
+            lambda c: ~blocked & (c[0] < _MAX_BETA_HALVINGS) & not_decreased(c), halve, carry
+        )
+        decreased = ~blocked & ~not_decreased((k, beta, y, gy, Py))
+
+        capped = decreased & (beta >= t_max)
+        new_free = s.free & ~block & ~(capped & (jnp.arange(s.z.shape[0]) == j))
+        halved = decreased & (Py <= 0.5 * s.P)
+        stall = jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1))
+        failed = (~blocked & ~decreased & fresh) | (stall >= opts.stall_limit)
+        new_P = jnp.where(decreased, Py, s.P)
+        converged = new_P <= opts.eps_p
+        steps = s.steps + 1
+        return _Restoration(
+            z=jnp.where(decreased, y, s.z),
+            g=jnp.where(decreased, gy, s.g),
+            P=new_P,
+            jac=jac,
+            factor=factor,
+            free=new_free,
+            fresh=fresh & ~decreased,
+            refresh=blocked | capped | (~decreased) | (Py > opts.jacobian_refresh * s.P),
+            steps=steps,
+            stall=stall,
+            jacobian_evaluations=s.jacobian_evaluations + s.refresh.astype(s.steps.dtype),
+            done=converged | failed | (steps >= max_steps),
+            ok=converged,
+        )
+
+    return lax.while_loop(lambda s: ~s.done, body, state)
+
+
+# --------------------------------------------------------------------------------------------------------
+# The gradient-cycle loop.
+
+
+class _State(eqx.Module):
+    """State of the ESGRA loop, carried from one gradient cycle to the next."""
+
+    # current feasible point
+    z: Array
+    f: Array
+    g: Array
+    P: Array
+    # gradient phase at z
+    gradient: _Gradient
+    # step-size memory
+    alpha: Array
+    # counters
+    cycle: Array
+    restoration_steps: Array
+    jacobian_evaluations: Array
+    # outcome
+    done: Array
+    status: Array
+    history: History
+
+
+def _code(member) -> int:
+    return int(member._value)
+
+
+def _record(history: History, k, P, Q, f, violation, alpha) -> History:
+    return History(
+        P=history.P.at[k].set(P),
+        Q=history.Q.at[k].set(Q),
+        f=history.f.at[k].set(f),
+        violation=history.violation.at[k].set(violation),
+        alpha=history.alpha.at[k].set(alpha),
+    )
+
+
+def _violation(fn, z, g):
+    c = g[: fn.me]
+    d = g[fn.me :] - z[fn.n :]
+    return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(d, initial=0.0))
+
+
+def _finite_gradient(gp: _Gradient):
+    return jnp.isfinite(gp.Q) & jnp.all(jnp.isfinite(gp.lam)) & jnp.isfinite(gp.slope)
+
+
+def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
+    x = jnp.clip(x0, lb[: fn.n], ub[: fn.n])
+    # Slacks start at the inequality margin (sgra.md): an inactive constraint starts exactly satisfied.
+    s = jnp.maximum(-fn.ineq(x), 0.0)
+    z = jnp.concatenate([x, s])
+    g = fn.constraints(z)
+    jac = fn.jacobian(z)
+    all_free = jnp.ones(z.shape, bool)
+    # The first restoration holds no bound a priori (a guess far from feasibility would otherwise stall);
+    # the step cap still keeps it in the box and blocks variables that it pushes outward.
+    rs = _restore(
+        fn,
+        opts,
+        lb,
+        ub,
+        z,
+        g,
+        jac,
+        _factorize(jac, all_free, opts.ridge),
+        all_free,
+        True,
+        opts.max_initial_restoration_steps,
+    )
+    f = fn.objective(rs.z)
+    gp = _gradient_phase(fn, opts, rs.z, lb, ub, None)
+    finite = jnp.isfinite(f) & _finite_gradient(gp)
+    converged = rs.ok & finite & (gp.Q <= opts.eps_q) & ~gp.released
+    status = jnp.where(
+        ~rs.ok,
+        _code(Status.restoration_failed),
+        jnp.where(~finite, _code(Status.nonfinite), jnp.where(converged, _code(Status.converged), -1)),
+    )
+    K = opts.max_cycles + 1
+    nan = jnp.full((K,), jnp.nan, z.dtype)
+    history = _record(History(nan, nan, nan, nan, nan), 0, rs.P, gp.Q, f, _violation(fn, rs.z, rs.g), jnp.nan)
+    return _State(
+        z=rs.z,
+        f=f,
+        g=rs.g,
+        P=rs.P,
+        gradient=gp,
+        alpha=jnp.asarray(jnp.nan, z.dtype),
+        cycle=jnp.asarray(0),
+        restoration_steps=rs.steps,
+        jacobian_evaluations=2 + rs.jacobian_evaluations,
+        done=status >= 0,
+        status=jnp.where(status >= 0, status, _code(Status.max_cycles)).astype(jnp.int32),
+        history=history,
+    )
+
+
+def _step_size(fn, opts: ESGRA, s: _State, lb, ub):
+    """Trial step size of the gradient phase and the move it defines (sgra.md, "Step size")."""
+    gp = s.gradient
+    t_max, j, bound_j = _max_step(s.z, -gp.direction, lb, ub, gp.free)
+
+    def move(alpha):
+        return _move(s.z, -gp.direction, alpha, t_max, j, bound_j, lb, ub)
+
+    decrease_rate = -gp.slope
+    first = opts.first_step_fraction * jnp.maximum(jnp.abs(s.f), jnp.finfo(s.z.dtype).eps) / decrease_rate
+    alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
+    alpha = jnp.minimum(alpha, t_max)
+    if opts.step_rule == "quadratic":
+        # F = f + lambda^T g with lambda frozen; g ~ 0 at z, so F(0) is f to first order but is kept exact.
+        F0 = s.f + jnp.dot(gp.lam, s.g)
+        for _ in range(2):
+            y = move(alpha)
+            Ft = fn.objective(y) + jnp.dot(gp.lam, fn.constraints(y))
+            curvature = Ft - F0 - gp.slope * alpha
+            new = jnp.where(curvature > 0, -gp.slope * alpha**2 / (2 * curvature), 4.0 * alpha)
+            new = jnp.clip(new, 0.1 * alpha, 10.0 * alpha)
+            new = jnp.where(jnp.isfinite(Ft), new, 0.1 * alpha)
+            alpha = jnp.minimum(new, t_max)
+    return alpha, move
+
+
+def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
+    """One gradient cycle: step size, trial step, restoration, acceptance, new gradient phase."""
+    gp = s.gradient
+    alpha0, move = _step_size(fn, opts, s, lb, ub)
+
+    def attempt(c):
+        tries, alpha, _, z, g, P, steps, jevals = c
+        y = move(alpha)
+        rs = _restore(
+            fn,
+            opts,
+            lb,
+            ub,
+            y,
+            fn.constraints(y),
+            gp.jac,
+            gp.factor,
+            gp.free,
+            False,
+            opts.max_restoration_steps,
+        )
+        # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
+        # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
+        # large as the decrease, so an f test would accept steps that only trade feasibility (sgra.md).
+        F_new = fn.objective(rs.z) + jnp.dot(gp.lam, rs.g)
+        ok = rs.ok & jnp.isfinite(F_new) & (F_new < F_old)
+        return (
+            tries + 1,
+            jnp.where(ok, alpha, 0.5 * alpha),
+            ok,
+            rs.z,
+            rs.g,
+            rs.P,
+            steps + rs.steps,
+            jevals + rs.jacobian_evaluations,
+        )
+
+    F_old = s.f + jnp.dot(gp.lam, s.g)
+    zero = jnp.asarray(0)
+    carry = (zero, alpha0, jnp.asarray(False), s.z, s.g, s.P, zero, zero)
+    tries, alpha, accepted, z, g, P, steps, jevals = lax.while_loop(
+        lambda c: ~c[2] & (c[0] < opts.max_restorations), attempt, carry
+    )
+    z = jnp.where(accepted, z, s.z)
+    g = jnp.where(accepted, g, s.g)
+    P = jnp.where(accepted, P, s.P)
+    f = fn.objective(z)
+    new_gp = _gradient_phase(fn, opts, z, lb, ub, gp)
+    new_gp = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), new_gp, gp)
+
+    cycle = s.cycle + accepted.astype(s.cycle.dtype)
+    finite = jnp.isfinite(f) & _finite_gradient(new_gp)
+    converged = (P <= opts.eps_p) & (new_gp.Q <= opts.eps_q) & ~new_gp.released
+    status = jnp.where(
+        ~accepted,
+        _code(Status.step_failed),
+        jnp.where(
+            ~finite,
+            _code(Status.nonfinite),
+            jnp.where(converged, _code(Status.converged), _code(Status.max_cycles)),
+        ),
+    ).astype(jnp.int32)
+    done = ~accepted | ~finite | converged | (cycle >= opts.max_cycles)
+    history = _record(s.history, cycle, P, new_gp.Q, f, _violation(fn, z, g), alpha)
+    history = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), history, s.history)
+    if opts.verbose:
+        jax.debug.print(
+            "ESGRA cycle {k}: f = {f:.12e}  P = {P:.3e}  Q = {Q:.3e}  alpha = {a:.3e}  tries = {t}  "
+            "restoration steps = {r}  free = {nf}",
+            k=cycle,
+            f=f,
+            P=P,
+            Q=new_gp.Q,
+            a=alpha,
+            t=tries,
+            r=steps,
+            nf=jnp.sum(new_gp.free),
+            ordered=True,
+        )
+    return _State(
+        z=z,
+        f=f,
+        g=g,
+        P=P,
+        gradient=new_gp,
+        alpha=jnp.where(accepted, alpha, s.alpha),
+        cycle=cycle,
+        restoration_steps=s.restoration_steps + steps,
+        jacobian_evaluations=s.jacobian_evaluations + jevals + accepted.astype(jevals.dtype),
+        done=done,
+        status=status,
+        history=history,
+    )
+
+
+def _postprocess(fn, s: _State, lb, ub) -> Solution:
+    n, me = fn.n, fn.me
+    gp = s.gradient
+    lo, hi = _at_bounds(s.z, lb, ub)
+    held = ~gp.free
+    r = gp.residual[:n]
+    multipliers = Multipliers(
+        eq=gp.lam[:me],
+        ineq=gp.lam[me:],
+        lower=jnp.where(held[:n] & lo[:n], r, 0.0),
+        upper=jnp.where(held[:n] & hi[:n], -r, 0.0),
+    )
+    status = Status.converged  # a template item; its code is replaced by the run's
+    status = eqx.tree_at(lambda e: e._value, status, s.status)
+    return Solution(
+        x=s.z[:n],
+        objective=s.f,
+        success=s.status == _code(Status.converged),
+        status=status,
+        iterations=s.cycle,
+        multipliers=multipliers,
+        violation=_violation(fn, s.z, s.g),
+        P=s.P,
+        Q=gp.Q,
+        history=s.history,
+        restoration_steps=s.restoration_steps,
+        jacobian_evaluations=s.jacobian_evaluations,
+    )
+
+
+@eqx.filter_jit
+def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
+    dtype = x0.dtype
+    fn = _Functions(nlp, n, me, mi, dtype)
+    lower = jnp.full((n,), -jnp.inf, dtype) if nlp.lower is None else jnp.asarray(nlp.lower, dtype)
+    upper = jnp.full((n,), jnp.inf, dtype) if nlp.upper is None else jnp.asarray(nlp.upper, dtype)
+    lb = jnp.concatenate([lower, jnp.zeros((mi,), dtype)])
+    ub = jnp.concatenate([upper, jnp.full((mi,), jnp.inf, dtype)])
+    state = _init(fn, solver, x0, lb, ub)
+    state = lax.while_loop(lambda s: ~s.done, lambda s: _step(fn, solver, lb, ub, s), state)
+    return _postprocess(fn, state, lb, ub)
+
+
+def _output_shape(name: str, func: Callable | None, x0, expected_ndim: int) -> tuple[int, ...]:
+    if func is None:
+        return (0,) * expected_ndim
+    try:
+        out = jax.eval_shape(func, x0)
+    except Exception as e:
+        raise ValueError(f"NLP.{name} could not be evaluated on x0 of shape {x0.shape}: {e}") from e
+    if not hasattr(out, "shape") or len(out.shape) != expected_ndim:
+        kind = {0: "a scalar", 1: "a 1-D array", 2: "a 2-D (dense Jacobian) array"}[expected_ndim]
+        raise ValueError(f"NLP.{name} must return {kind}; it returned {out}.")
+    return tuple(out.shape)
+
+
+def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> Solution:
+    """Minimise an NLP from the guess x0.
+
+    The guess is first moved into the bounds (clipped) and restored to feasibility; slacks start at the
+    inequality margins. Works under `jax.jit` and `eqx.filter_vmap` (use `throw=False` there and read the
+    per-case `success`/`status`).
+
+    Arguments:
+        nlp: the problem.
+        x0: (n,) initial guess.
+        solver: the ESGRA options (default `ESGRA()`).
+        throw: raise when the solve does not converge; when False, never raise and report through
+            `Solution.success` and `Solution.status`.
+
+    Returns:
+        A `Solution`.
+
+    Raises:
+        ValueError: at trace time, when x0 is not a 1-D array or the NLP's functions or bounds have shapes
+            inconsistent with it.
+        EquinoxRuntimeError: at run time, with throw=True, when the solve fails; the message is the
+            `Status` message.
+    """
+    if not isinstance(nlp, NLP):
+        raise ValueError(f"minimize(nlp=...) expects an NLP, got {type(nlp).__name__}.")
+    if solver is None:
+        solver = ESGRA()
+    if not isinstance(solver, ESGRA):
+        raise ValueError(f"minimize(solver=...) expects ESGRA options, got {type(solver).__name__}.")
+    x0 = jnp.asarray(x0)
+    if not jnp.issubdtype(x0.dtype, jnp.floating):
+        x0 = x0.astype(float)
+    if x0.ndim != 1:
+        raise ValueError(f"minimize(x0=...) must be a 1-D array of decision variables, got shape {x0.shape}.")
+    n = x0.shape[0]
+    _output_shape("objective", nlp.objective, x0, 0)
+    (me,) = _output_shape("eq", nlp.eq, x0, 1)
+    (mi,) = _output_shape("ineq", nlp.ineq, x0, 1)
+    if (
+        nlp.eq is not None
+        and nlp.eq_jac is not None
+        and _output_shape("eq_jac", nlp.eq_jac, x0, 2) != (me, n)
+    ):
+        raise ValueError(f"NLP.eq_jac must return shape (m_e, n) = {(me, n)}.")
+    if (
+        nlp.ineq is not None
+        and nlp.ineq_jac is not None
+        and _output_shape("ineq_jac", nlp.ineq_jac, x0, 2) != (mi, n)
+    ):
+        raise ValueError(f"NLP.ineq_jac must return shape (m_i, n) = {(mi, n)}.")
+    for name in ("lower", "upper"):
+        bound = getattr(nlp, name)
+        if bound is not None and jnp.shape(bound) != (n,):
+            raise ValueError(f"NLP.{name} must have shape (n,) = ({n},) like x0, got {jnp.shape(bound)}.")
+    if nlp.lower is not None and nlp.upper is not None:
+        lower, upper = nlp.lower, nlp.upper
+        if not isinstance(lower, jax.core.Tracer) and not isinstance(upper, jax.core.Tracer):
+            if np.any(np.asarray(lower) > np.asarray(upper)):
+                raise ValueError("NLP.lower must not exceed NLP.upper: the bounds are empty.")
+    sol = _solve(nlp, x0, solver, n, me, mi)
+    if throw:
+        sol = eqx.tree_at(lambda s: s.x, sol, sol.status.error_if(sol.x, ~sol.success))
+    return sol

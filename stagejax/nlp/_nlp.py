@@ -1,0 +1,35 @@
+"""The nonlinear program container that transcriptions build and solvers consume."""
+
+from collections.abc import Callable
+
+import equinox as eqx
+from jaxtyping import Array
+
+__all__ = ["NLP"]
+
+
+class NLP(eqx.Module):
+    """A smooth nonlinear program: minimise f(x) subject to c(x) = 0, d(x) <= 0, lower <= x <= upper.
+
+    The callables are stored as PyTree fields: a plain function is static (a new function object
+    recompiles), while an `eqx.Module` with `__call__` or an `eqx.Partial` keeps its array parameters as
+    leaves, so new parameter values reuse the compiled solve and can be vmapped over.
+
+    Arguments:
+        objective: f, (n,) -> scalar.
+        eq: c, (n,) -> (m_e,) equality constraints c(x) = 0, or None.
+        ineq: d, (n,) -> (m_i,) inequality constraints d(x) <= 0, or None.
+        lower: (n,) lower bounds (may hold -inf), or None for none.
+        upper: (n,) upper bounds (may hold +inf), or None for none.
+        eq_jac: optional (n,) -> (m_e, n) dense Jacobian of `eq` (e.g. assembled by a transcription);
+            when None the solver uses `jax.jacfwd(eq)`.
+        ineq_jac: optional (n,) -> (m_i, n) dense Jacobian of `ineq`; when None, `jax.jacfwd(ineq)`.
+    """
+
+    objective: Callable[[Array], Array]
+    eq: Callable[[Array], Array] | None = None
+    ineq: Callable[[Array], Array] | None = None
+    lower: Array | None = None
+    upper: Array | None = None
+    eq_jac: Callable[[Array], Array] | None = None
+    ineq_jac: Callable[[Array], Array] | None = None
