@@ -284,13 +284,15 @@ def _jacobian_check_state():
 
 def test_dynamics_jacobian_matches_central_differences():
     # Steps per variable are ~1e-6 of its scale; the truncation error of a central difference is then
-    # ~1e-12 of the scale's curvature and roundoff ~1e-10 relative, so 1e-6 of each column's size suffices.
+    # ~1e-12 of the scale's curvature and roundoff ~1e-10 relative, so 1e-6 of each column's size suffices
+    # (observed worst 6e-8).
     # Derivatives with respect to the controls and the sizing/payload parameters are checked the same way.
     dyn = _dynamics(np.ones(3), np.array([1.0, 0, 0]), 1.0)
     x0 = _jacobian_check_state()
     u0 = jnp.array([0.9, 0.2])
     q0 = jnp.array([1.1, 0.95, 1.3])
 
+    @jax.jit
     def f(x, u, q):
         return dyn(0.0, x, u, {"k1": q[0], "k2": q[1], "kc": q[2]})
 
@@ -300,7 +302,7 @@ def test_dynamics_jacobian_matches_central_differences():
         (2, q0, np.array([1e-6, 1e-6, 1e-6])),
     ]:
         args = [x0, u0, q0]
-        jac = jax.jacrev(f, argnums=argnum)(*args)
+        jac = jax.jit(jax.jacrev(f, argnums=argnum))(*args)
         for j, h in enumerate(steps):
             plus, minus = list(args), list(args)
             plus[argnum] = point.at[j].add(h)
@@ -318,9 +320,10 @@ def test_no_nan_on_the_pad():
     x_pad = DATA.launch_site.initial_state(EARTH, 3)
     u = jnp.array([np.pi / 2, 0.1])
     p = {"kc": 1.0}
-    assert np.all(np.isfinite(dyn(0.0, x_pad, u, p)))
-    assert np.all(np.isfinite(jax.jacfwd(lambda x: dyn(0.0, x, u, p))(x_pad)))
-    assert np.all(np.isfinite(jax.jacrev(lambda x: dyn(0.0, x, u, p))(x_pad)))
+    rhs = lambda x: dyn(0.0, x, u, p)
+    assert np.all(np.isfinite(jax.jit(rhs)(x_pad)))
+    assert np.all(np.isfinite(jax.jit(jax.jacfwd(rhs))(x_pad)))
+    assert np.all(np.isfinite(jax.jit(jax.jacrev(rhs))(x_pad)))
     assert float(air_flight_path_angle(EARTH, x_pad)) == pytest.approx(np.pi / 2)
     assert np.all(np.isfinite(jax.grad(lambda x: air_flight_path_angle(EARTH, x))(x_pad)))
     # Just off the pad, climbing vertically, the air flight-path angle is 90 deg, as a gravity turn needs.
