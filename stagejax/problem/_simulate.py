@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._problem import Problem
+from ._problem import Boundary, Problem
 
 
 class PhaseHistory(eqx.Module):
@@ -118,3 +118,13 @@ def guess_parameters(problem: Problem, nodes: list[int]):
         [law.initial_params(k) for law in ph.controls] for ph, k in zip(problem.phases, nodes, strict=True)
     ]
     return durations, law_params, problem.parameter_values()
+
+
+def make_boundary(problem: Problem, t_start, t_end, x_start, x_end, law_params, p) -> Boundary:
+    """The Boundary of a trajectory from its phase-end times and states (controls from the laws)."""
+    phases = range(len(problem.phases))
+    u_start = jnp.stack(
+        [control_values(problem, i, law_params[i], 0.0, t_start[i], x_start[i], p) for i in phases]
+    )
+    u_end = jnp.stack([control_values(problem, i, law_params[i], 1.0, t_end[i], x_end[i], p) for i in phases])
+    return Boundary(t_start, t_end, x_start, x_end, u_start, u_end, p)

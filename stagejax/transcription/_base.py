@@ -30,7 +30,7 @@ from jax import Array
 
 from ..problem._laws import Free
 from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess
-from ..problem._simulate import PhaseHistory, control_values, guess_parameters, simulate_phases
+from ..problem._simulate import PhaseHistory, control_values, guess_parameters, make_boundary, simulate_phases
 
 
 class AbstractTranscription(eqx.Module):
@@ -68,8 +68,8 @@ class AbstractTranscription(eqx.Module):
         """Number of defect rows of one segment."""
 
     @abc.abstractmethod
-    def defects(self, problem: Problem, i: int, t_start, duration, X, law_params, p) -> Array:
-        """Scaled defects of phase i, shape (segments, rows_per_segment)."""
+    def defects(self, problem: Problem, groups, d: Decoded) -> list[Array]:
+        """Scaled defects of every phase, each of shape (segments, rows_per_segment)."""
 
     def point_taus(self, segments: int) -> np.ndarray:
         """Normalised times of the state points (nodes; collocation adds midpoints)."""
@@ -156,6 +156,64 @@ def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
     )
 
 
+def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:
+    """Phases whose dynamics share one pytree structure (same static data, same array shapes).
+
+    The dynamics of a group are stacked and evaluated in one vmapped call, so the compiled program holds
+    one copy of the dynamics per group instead of one per phase (VLM-1: one instead of seven).
+    """
+    groups: dict = {}
+    for i, ph in enumerate(problem.phases):
+        leaves, treedef = jax.tree_util.tree_flatten(ph.dynamics)
+        key_leaves = []
+        for leaf in leaves:
+            if eqx.is_array(leaf):
+                key_leaves.append(("array", jnp.shape(leaf), jnp.result_type(leaf)))
+            else:
+                key_leaves.append(("value", leaf if _hashable(leaf) else id(leaf)))
+        groups.setdefault((treedef, tuple(key_leaves)), []).append(i)
+    return tuple(tuple(g) for g in groups.values())
+
+
+def _hashable(x) -> bool:
+    try:
+        hash(x)
+    except TypeError:
+        return False
+    return True
+
+
+def eval_dynamics(problem: Problem, groups, ts: list, xs: list, us: list, p: dict) -> list:
+    """Dynamics at many points of every phase: per phase, times (k,), states (k, n), controls (k, m)."""
+    out: list = [None] * len(problem.phases)
+    for group in groups:
+        dyns = [problem.phases[i].dynamics for i in group]
+        arrays = [eqx.filter(dyn, eqx.is_array) for dyn in dyns]
+        static = eqx.filter(dyns[0], eqx.is_array, inverse=True)
+        stacked = jax.tree.map(lambda *a: jnp.stack(a), *arrays)
+        sizes = [ts[i].shape[0] for i in group]
+        which = jnp.asarray(np.repeat(np.arange(len(group)), sizes))
+
+        def one(j, t, x, u, stacked=stacked, static=static):
+            dyn = eqx.combine(jax.tree.map(lambda a: a[j], stacked), static)
+            return dyn(t, x, u, p)
+
+        F = jax.vmap(one)(
+            which,
+            jnp.concatenate([ts[i] for i in group]),
+            jnp.concatenate([xs[i] for i in group]),
+            jnp.concatenate([us[i] for i in group]),
+        )
+        for i, Fi in zip(group, jnp.split(F, np.cumsum(sizes)[:-1]), strict=True):
+            out[i] = Fi
+    return out
+
+
+def controls_at(problem: Problem, i: int, law_params, taus, ts, xs, p) -> Array:
+    """Controls (k, m) of phase i at normalised times taus, times ts and states xs."""
+    return jax.vmap(lambda tau, t, x: control_values(problem, i, law_params, tau, t, x, p))(taus, ts, xs)
+
+
 class Decoded(eqx.Module):
     """The decision vector in physical units."""
 
@@ -203,6 +261,7 @@ class TranscribedProblem(eqx.Module):
     ineq_pattern: ColoredJacobian | None
     num_eq: int = eqx.field(static=True)
     num_ineq: int = eqx.field(static=True)
+    groups: tuple[tuple[int, ...], ...] = eqx.field(static=True)
 
     # -- decoding ---------------------------------------------------------------------------------
     def decode(self, z: Array) -> Decoded:
@@ -232,23 +291,11 @@ class TranscribedProblem(eqx.Module):
 
     def boundary(self, d: Decoded) -> Boundary:
         """Times, states and controls at both ends of every phase."""
-        prob = self.problem
         x_start = jnp.stack([X[0] for X in d.states])
         x_end = jnp.stack([X[-1] for X in d.states])
-        t_end = d.t_start + d.durations
-        u_start = jnp.stack(
-            [
-                control_values(prob, i, d.law_params[i], 0.0, d.t_start[i], x_start[i], d.p)
-                for i in range(len(d.states))
-            ]
+        return make_boundary(
+            self.problem, d.t_start, d.t_start + d.durations, x_start, x_end, d.law_params, d.p
         )
-        u_end = jnp.stack(
-            [
-                control_values(prob, i, d.law_params[i], 1.0, t_end[i], x_end[i], d.p)
-                for i in range(len(d.states))
-            ]
-        )
-        return Boundary(d.t_start, t_end, x_start, x_end, u_start, u_end, d.p)
 
     # -- NLP functions ----------------------------------------------------------------------------
     def objective(self, z: Array) -> Array:
@@ -260,12 +307,7 @@ class TranscribedProblem(eqx.Module):
         prob = self.problem
         d = self.decode(z)
         b = self.boundary(d)
-        parts = [
-            self.method.defects(
-                prob, i, d.t_start[i], d.durations[i], d.states[i], d.law_params[i], d.p
-            ).ravel()
-            for i in range(len(prob.phases))
-        ]
+        parts = [D.ravel() for D in self.method.defects(prob, self.groups, d)]
         if len(prob.phases) > 1:
             parts.append(((b.x_start[1:] - b.x_end[:-1]) / prob.state_scale).ravel())
         links = control_links(prob)
@@ -481,6 +523,7 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         None,
         0,
         0,
+        phase_groups(problem),
     )
     z = jnp.zeros(offset)
     num_eq = jax.eval_shape(draft.eq, z).shape[0]
@@ -498,4 +541,5 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         ineq_pattern,
         num_eq,
         num_ineq,
+        draft.groups,
     )

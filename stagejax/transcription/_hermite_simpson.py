@@ -9,22 +9,10 @@ accurate in h. Controls at midpoints follow the phase's laws (free controls: the
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..problem._simulate import control_values
-from ._base import AbstractTranscription
-
-
-def _phase_rhs(problem, i, law_params, p):
-    dynamics = problem.phases[i].dynamics
-
-    def rhs(tau, t, x):
-        u = control_values(problem, i, law_params, tau, t, x, p)
-        return dynamics(t, x, u, p)
-
-    return jax.vmap(rhs)
+from ._base import AbstractTranscription, controls_at, eval_dynamics
 
 
 class HermiteSimpson(AbstractTranscription):
@@ -49,27 +37,34 @@ class HermiteSimpson(AbstractTranscription):
     def rows_per_segment(self, n):
         return n if self.compressed else 2 * n
 
-    def defects(self, problem, i, t_start, duration, X, law_params, p):
-        rhs = _phase_rhs(problem, i, law_params, p)
+    def defects(self, problem, groups, d):
+        P = len(problem.phases)
         scale = problem.state_scale
-        if self.compressed:
-            segs = X.shape[0] - 1
-            taus = jnp.linspace(0.0, 1.0, segs + 1)
-            h = duration / segs
-            F = rhs(taus, t_start + duration * taus, X)
-            xm = 0.5 * (X[:-1] + X[1:]) + h / 8.0 * (F[:-1] - F[1:])
-            tau_m = 0.5 * (taus[:-1] + taus[1:])
-            Fm = rhs(tau_m, t_start + duration * tau_m, xm)
-            return (X[1:] - X[:-1] - h / 6.0 * (F[:-1] + 4.0 * Fm + F[1:])) / scale
-        segs = (X.shape[0] - 1) // 2
-        taus = jnp.linspace(0.0, 1.0, 2 * segs + 1)
-        h = duration / segs
-        F = rhs(taus, t_start + duration * taus, X)
-        x0, xm, x1 = X[0:-1:2], X[1::2], X[2::2]
-        f0, fm, f1 = F[0:-1:2], F[1::2], F[2::2]
-        simpson = (x1 - x0 - h / 6.0 * (f0 + 4.0 * fm + f1)) / scale
-        hermite = (xm - 0.5 * (x0 + x1) - h / 8.0 * (f0 - f1)) / scale
-        return jnp.concatenate([simpson, hermite], axis=1)
+        X = d.states
+        segs = [(x.shape[0] - 1) if self.compressed else (x.shape[0] - 1) // 2 for x in X]
+        h = [d.durations[i] / segs[i] for i in range(P)]
+        taus = [jnp.linspace(0.0, 1.0, X[i].shape[0]) for i in range(P)]
+        ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
+        us = [controls_at(problem, i, d.law_params[i], taus[i], ts[i], X[i], d.p) for i in range(P)]
+        F = eval_dynamics(problem, groups, ts, X, us, d.p)
+        if not self.compressed:
+            out = []
+            for i in range(P):
+                x0, xm, x1 = X[i][0:-1:2], X[i][1::2], X[i][2::2]
+                f0, fm, f1 = F[i][0:-1:2], F[i][1::2], F[i][2::2]
+                simpson = (x1 - x0 - h[i] / 6.0 * (f0 + 4.0 * fm + f1)) / scale
+                hermite = (xm - 0.5 * (x0 + x1) - h[i] / 8.0 * (f0 - f1)) / scale
+                out.append(jnp.concatenate([simpson, hermite], axis=1))
+            return out
+        xm = [0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:]) for i in range(P)]
+        tau_m = [0.5 * (taus[i][:-1] + taus[i][1:]) for i in range(P)]
+        t_m = [d.t_start[i] + d.durations[i] * tau_m[i] for i in range(P)]
+        u_m = [controls_at(problem, i, d.law_params[i], tau_m[i], t_m[i], xm[i], d.p) for i in range(P)]
+        Fm = eval_dynamics(problem, groups, t_m, xm, u_m, d.p)
+        return [
+            (X[i][1:] - X[i][:-1] - h[i] / 6.0 * (F[i][:-1] + 4.0 * Fm[i] + F[i][1:])) / scale
+            for i in range(P)
+        ]
 
     def point_taus(self, segments):
         return np.linspace(0.0, 1.0, self.num_points(segments))

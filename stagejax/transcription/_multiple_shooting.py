@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import diffrax
 import equinox as eqx
-import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ..problem._simulate import control_values
-from ._base import AbstractTranscription
+from ._base import AbstractTranscription, controls_at, eval_dynamics
 
 
 class MultipleShooting(AbstractTranscription):
@@ -43,34 +42,38 @@ class MultipleShooting(AbstractTranscription):
     def rows_per_segment(self, n):
         return n
 
-    def defects(self, problem, i, t_start, duration, X, law_params, p):
-        segs = X.shape[0] - 1
+    def defects(self, problem, groups, d):
+        # One diffrax solve integrates every segment of every phase at once, in segment-local time
+        # s in [0, 1]: the vector field evaluates the controls phase by phase and the dynamics of all
+        # segments in one stacked call.
+        P = len(problem.phases)
         scale = problem.state_scale
-        dynamics = problem.phases[i].dynamics
-        h = duration / segs
+        X = d.states
+        segs = [x.shape[0] - 1 for x in X]
+        h = [d.durations[i] / segs[i] for i in range(P)]
+        tau0 = [jnp.linspace(0.0, 1.0, segs[i] + 1)[:-1] for i in range(P)]
+        t0 = [d.t_start[i] + d.durations[i] * tau0[i] for i in range(P)]
+        sizes = np.cumsum(segs)[:-1]
 
         def field(s, y, args):
-            tau0, t0 = args
-            t = t0 + h * s
-            x = y * scale
-            u = control_values(problem, i, law_params, tau0 + s / segs, t, x, p)
-            return h * dynamics(t, x, u, p) / scale
+            xs = jnp.split(y * scale, sizes)
+            taus = [tau0[i] + s / segs[i] for i in range(P)]
+            ts = [t0[i] + h[i] * s for i in range(P)]
+            us = [controls_at(problem, i, d.law_params[i], taus[i], ts[i], xs[i], d.p) for i in range(P)]
+            F = eval_dynamics(problem, groups, ts, xs, us, d.p)
+            return jnp.concatenate([h[i] * F[i] for i in range(P)]) / scale
 
-        def integrate(tau0, t0, x0):
-            sol = diffrax.diffeqsolve(
-                diffrax.ODETerm(field),
-                self.solver,
-                t0=0.0,
-                t1=1.0,
-                dt0=1.0 / self.substeps,
-                y0=x0 / scale,
-                args=(tau0, t0),
-                stepsize_controller=diffrax.ConstantStepSize(),
-                adjoint=diffrax.ForwardMode(),
-                max_steps=self.substeps + 1,
-            )
-            return sol.ys[-1]
-
-        taus = jnp.linspace(0.0, 1.0, segs + 1)
-        ends = jax.vmap(integrate)(taus[:-1], t_start + duration * taus[:-1], X[:-1])
-        return ends - X[1:] / scale
+        y0 = jnp.concatenate([X[i][:-1] for i in range(P)]) / scale
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(field),
+            self.solver,
+            t0=0.0,
+            t1=1.0,
+            dt0=1.0 / self.substeps,
+            y0=y0,
+            stepsize_controller=diffrax.ConstantStepSize(),
+            adjoint=diffrax.ForwardMode(),
+            max_steps=self.substeps + 1,
+        )
+        ends = jnp.split(sol.ys[-1], sizes)
+        return [ends[i] - X[i][1:] / scale for i in range(P)]
