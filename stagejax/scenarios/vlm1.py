@@ -265,3 +265,49 @@ def write_calibrated_ms3(ms3: float, note: str, path: str | Path | None = None) 
     text = pattern.sub(f"# {note}\nms3 = {ms3:.6f}", text)
     path.write_text(text)
     return path
+
+
+TRANSCRIPTIONS = ("collocation", "shooting")
+DEFAULT_SEGMENTS = 10
+
+
+def vlm1_transcription(kind: str = "collocation", segments: int = DEFAULT_SEGMENTS):
+    """The transcription of a VLM-1 run: "collocation" (Hermite-Simpson) or "shooting" (multiple shooting).
+
+    Raises:
+        ValueError: for an unknown kind or a segment count below 1.
+    """
+    from ..transcription import HermiteSimpson, MultipleShooting
+
+    if kind not in TRANSCRIPTIONS:
+        raise ValueError(f"unknown transcription {kind!r}; choose one of {list(TRANSCRIPTIONS)}.")
+    if not isinstance(segments, int) or segments < 1:
+        raise ValueError(f"segments must be a positive integer; got {segments!r}.")
+    return HermiteSimpson(segments=segments) if kind == "collocation" else MultipleShooting(segments=segments)
+
+
+def solve_vlm1(
+    scenario: str = "1",
+    transcription: str = "collocation",
+    segments: int = DEFAULT_SEGMENTS,
+    data: VehicleData | None = None,
+    solver=None,
+    free_attitude: bool = False,
+):
+    """Solve one VLM-1 case from the default guess.
+
+    Arguments:
+        scenario: "nominal", "1" or "2".
+        transcription: "collocation" or "shooting".
+        segments: segments per phase.
+        data: vehicle data (default: the packaged file).
+        solver: an ESGRA instance (default settings when None).
+        free_attitude: free piecewise-linear pitch and yaw in the exo-atmospheric phases.
+
+    Returns:
+        OCPSolution (see `stagejax.solve`).
+    """
+    from .._solve import solve
+
+    problem = vlm1_problem(scenario, data=data, free_attitude=free_attitude)
+    return solve(problem, vlm1_transcription(transcription, segments), solver)
