@@ -1,0 +1,5 @@
+"""`python -m stagejax ...`: the same command line as the `stagejax` script."""
+
+from .cli import main
+
+raise SystemExit(main())

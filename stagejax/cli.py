@@ -1,0 +1,258 @@
+"""The `stagejax` command line: solve, calibrate and report the VLM-1 staging optimization.
+
+    stagejax solve vlm1 [--scenario {nominal,1,2}] [--transcription {collocation,shooting}] [--segments N]
+                        [--out DIR] [--json FILE] [--free-attitude] [--data FILE]
+    stagejax calibrate vlm1 [--transcription ...] [--segments N] [--target-payload KG] [--dry-run]
+                            [--data FILE]
+    stagejax report vlm1 [--out DIR] [--segments N] [--data FILE]
+
+Exit codes: 0 success, 1 a solve did not converge (its status message is printed and its results are
+still written), 2 bad input (a one-line message, never a traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .scenarios.vlm1 import (
+    DEFAULT_SEGMENTS,
+    SCENARIOS,
+    TRANSCRIPTIONS,
+    solve_vlm1,
+    vlm1_problem,
+    write_calibrated_ms3,
+)
+
+PROBLEMS = ("vlm1",)
+SCENARIO_ORDER = ("nominal", "1", "2")
+
+
+class _UsageError(Exception):
+    """Bad input found after parsing (e.g. an invalid data file): printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        # One line, no usage block: the message says what is wrong, --help says the rest.
+        message = re.sub(r"^argument (\S+): (?=\1 )", "", message)
+        raise _UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--segments must be a positive integer; got {text!r}")
+    return value
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("problem", choices=PROBLEMS, help="the problem (only VLM-1 for now)")
+    p.add_argument(
+        "--segments",
+        type=_positive_int,
+        default=DEFAULT_SEGMENTS,
+        help=f"segments per phase (default {DEFAULT_SEGMENTS})",
+    )
+    p.add_argument(
+        "--data", type=Path, default=None, help="vehicle data TOML (default: the packaged vlm1.toml)"
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="stagejax", description="JAX-native launch-vehicle staging and trajectory optimizer."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    solve = sub.add_parser("solve", help="solve one case: print the tables, write the figures and a JSON")
+    _add_common(solve)
+    solve.add_argument(
+        "--scenario", choices=sorted(SCENARIOS), default="1", help="sizing scenario (default 1)"
+    )
+    solve.add_argument(
+        "--transcription", choices=TRANSCRIPTIONS, default="collocation", help="default collocation"
+    )
+    solve.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results)")
+    solve.add_argument(
+        "--json", type=Path, default=None, help="JSON file (default OUT/vlm1_<scenario>_<transcription>.json)"
+    )
+    solve.add_argument(
+        "--free-attitude",
+        action="store_true",
+        help="free piecewise-linear pitch and yaw in the exo-atmospheric phases",
+    )
+
+    cal = sub.add_parser(
+        "calibrate", help="calibrate ms3 so that the nominal optimum payload is the paper's 129.0 kg"
+    )
+    _add_common(cal)
+    cal.add_argument("--transcription", choices=TRANSCRIPTIONS, default="collocation")
+    cal.add_argument(
+        "--target-payload", type=float, default=129.0, help="nominal payload to match [kg] (default 129.0)"
+    )
+    cal.add_argument("--dry-run", action="store_true", help="print the calibrated ms3; write nothing")
+
+    rep = sub.add_parser("report", help="all six cases: tables, figures, results.json and results.md")
+    _add_common(rep)
+    rep.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results)")
+    return parser
+
+
+def _load_data(path: Path | None):
+    from .scenarios.vehicle_data import load_vehicle_data
+
+    try:
+        return load_vehicle_data(path)
+    except (ValueError, OSError) as err:
+        raise _UsageError(f"data file: {err}") from err
+
+
+def _solve_case(scenario, transcription, segments, data, free_attitude=False):
+    from ._solve import simulate
+    from .report import summarize
+
+    try:
+        # Building the problem is cheap and is where inconsistent data (e.g. a stage count) is refused.
+        vlm1_problem(scenario, data=data, free_attitude=free_attitude)
+    except ValueError as err:
+        raise _UsageError(f"data file: {err}") from err
+    print(f"solving VLM-1 {scenario} / {transcription}, {segments} segments per phase ...", flush=True)
+    solution = solve_vlm1(scenario, transcription, segments, data=data, free_attitude=free_attitude)
+    resim = simulate(solution.problem, solution)
+    return solution, resim, summarize(solution, scenario, transcription, data=data, resim=resim)
+
+
+def _cmd_solve(args) -> int:
+    from .report import case_figures, case_report, write_json
+
+    data = _load_data(args.data)
+    solution, resim, summary = _solve_case(
+        args.scenario, args.transcription, args.segments, data, args.free_attitude
+    )
+    print()
+    print(case_report(summary))
+    figures = case_figures(solution, summary, args.out, resim=resim)
+    path = args.json or args.out / f"vlm1_{args.scenario}_{args.transcription}.json"
+    write_json(summary, path)
+    print()
+    print(f"wrote {path}")
+    for fig in figures:
+        print(f"wrote {fig}")
+    if not summary["converged"]:
+        print(f"stagejax: the solve did not converge: {summary['status']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_calibrate(args) -> int:
+    data = _load_data(args.data)
+    if args.target_payload <= 0.0:
+        raise _UsageError(f"--target-payload must be positive; got {args.target_payload}")
+    _, _, summary = _solve_case("nominal", args.transcription, args.segments, data)
+    together = summary["payload_kg"] + summary["ms3_kg"]
+    ms3 = together - args.target_payload
+    print(
+        f"nominal optimum: payload {summary['payload_kg']:.3f} kg with ms3 {summary['ms3_kg']:.3f} kg "
+        f"(payload + ms3 = {together:.3f} kg); {summary['cycles']} cycles"
+    )
+    if not summary["converged"]:
+        print(
+            f"stagejax: the nominal solve did not converge: {summary['status']}; nothing written",
+            file=sys.stderr,
+        )
+        return 1
+    if ms3 <= 0.0:
+        print(
+            f"stagejax: calibrated ms3 = {ms3:.3f} kg is not positive: the vehicle cannot carry "
+            f"{args.target_payload} kg to the target; nothing written",
+            file=sys.stderr,
+        )
+        return 1
+    print(f"calibrated ms3 = ({together:.3f} - {args.target_payload:.3f}) kg = {ms3:.3f} kg")
+    if args.dry_run:
+        print("dry run: nothing written")
+        return 0
+    note = (
+        f"calibrated {datetime.date.today().isoformat()} by `stagejax calibrate vlm1`: nominal optimum "
+        f"payload + ms3 = {together:.6f} kg ({args.transcription}, {args.segments} segments per phase); "
+        f"ms3 = that sum - {args.target_payload} kg (vlm1.md Calibration)"
+    )
+    path = write_calibrated_ms3(ms3, note, path=args.data)
+    print(f"wrote ms3 = {ms3:.6f} kg into {path}")
+    _, _, check = _solve_case("nominal", args.transcription, args.segments, _load_data(args.data))
+    print(
+        f"check: nominal payload {check['payload_kg']:.3f} kg with ms3 {check['ms3_kg']:.3f} kg "
+        f"(target {args.target_payload:.3f} kg; {'converged' if check['converged'] else 'NOT converged'})"
+    )
+    if not check["converged"]:
+        print(f"stagejax: the check solve did not converge: {check['status']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from .report import (
+        case_figures,
+        combined_table,
+        convergence_figures,
+        markdown_table,
+        propellant_figure,
+        write_json,
+    )
+
+    data = _load_data(args.data)
+    summaries, figures = [], []
+    for scenario in SCENARIO_ORDER:
+        for transcription in TRANSCRIPTIONS:
+            solution, resim, summary = _solve_case(scenario, transcription, args.segments, data)
+            summaries.append(summary)
+            figures += case_figures(solution, summary, args.out, resim=resim)
+            status = "converged" if summary["converged"] else f"NOT converged: {summary['status']}"
+            print(
+                f"  payload {summary['payload_kg']:.2f} kg, {summary['cycles']} cycles, {status}", flush=True
+            )
+    for scenario in SCENARIO_ORDER:
+        figures += convergence_figures(
+            [s for s in summaries if s["scenario"] == scenario], args.out, f"vlm1_{scenario}"
+        )
+    figures += propellant_figure(summaries, args.out)
+    print()
+    print(combined_table(summaries))
+    json_path = write_json(summaries, args.out / "results.json")
+    md_path = args.out / "results.md"
+    md_path.write_text(markdown_table(summaries))
+    print()
+    for path in [json_path, md_path, *figures]:
+        print(f"wrote {path}")
+    failed = [f"{s['scenario']}/{s['transcription']}" for s in summaries if not s["converged"]]
+    if failed:
+        print(f"stagejax: did not converge: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+_COMMANDS = {"solve": _cmd_solve, "calibrate": _cmd_calibrate, "report": _cmd_report}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0 ok, 1 not converged, 2 bad input).
+
+    Arguments:
+        argv: the arguments without the program name; default sys.argv[1:].
+    """
+    try:
+        args = _parser().parse_args(argv)
+        return _COMMANDS[args.command](args)
+    except _UsageError as err:
+        print(f"stagejax: error: {err}", file=sys.stderr)
+        return 2
+    except SystemExit as err:  # --help and --version exit through argparse
+        return err.code if isinstance(err.code, int) else 0

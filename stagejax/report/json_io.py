@@ -1,0 +1,225 @@
+"""Results summary of one VLM-1 solve as plain, JSON-serialisable Python, and its JSON files.
+
+`summarize` turns an `OCPSolution` into a flat record of what the paper reports for each case: payload and
+propellant masses (paper Tables 4/7), the final orbit from the transcription and from the independent
+re-simulation against the target (Tables 5/8), the NLP size (Tables 3/6) and the per-cycle history
+(Figs. 4-5/10-11). Every number is a plain float or int, so `json.dump` takes the record as it is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ORBIT_KEYS = (
+    "altitude_m",
+    "speed_m_s",
+    "radial_velocity_m_s",
+    "flight_path_angle_deg",
+    "inclination_deg",
+    "eccentricity",
+)
+
+REQUIRED_KEYS = (
+    "scenario",
+    "transcription",
+    "segments",
+    "payload_kg",
+    "mp1_kg",
+    "mp2_kg",
+    "ms3_kg",
+    "liftoff_mass_kg",
+    "converged",
+    "status",
+    "cycles",
+    "compile_s",
+    "solve_s",
+    "nlp",
+    "final",
+    "resim_final",
+    "target",
+    "phase_end_times_s",
+    "propellant_margins_kg",
+    "yaw_branch",
+    "history",
+)
+
+
+def _float(x) -> float:
+    return float(np.asarray(x))
+
+
+def orbit_record(earth, x) -> dict[str, float]:
+    """Final-orbit quantities of one state in the units of the paper's Tables 5/8.
+
+    Arguments:
+        earth: the central body (`stagejax.physics.earth.Earth`).
+        x: state (R, l, lat, V_R, V_l, V_lat, ...) in SI units and radians.
+
+    Returns:
+        dict with the keys of `ORBIT_KEYS` (metres, m/s, degrees, eccentricity [-]).
+    """
+    from ..physics import orbit_of
+
+    orbit = orbit_of(earth, np.asarray(x))
+    return {
+        "altitude_m": _float(orbit.altitude),
+        "speed_m_s": _float(orbit.speed),
+        "radial_velocity_m_s": _float(orbit.radial_velocity),
+        "flight_path_angle_deg": math.degrees(_float(orbit.flight_path_angle)),
+        "inclination_deg": math.degrees(_float(orbit.inclination)),
+        "eccentricity": _float(orbit.eccentricity),
+    }
+
+
+def target_record(data) -> dict[str, float]:
+    """The target orbit (paper Eq. 27) with the keys of `orbit_record`: circular, so V_R = gamma = e = 0."""
+    return {
+        "altitude_m": _float(data.target.altitude),
+        "speed_m_s": _float(data.target.speed(data.earth)),
+        "radial_velocity_m_s": 0.0,
+        "flight_path_angle_deg": 0.0,
+        "inclination_deg": math.degrees(_float(data.target.inclination)),
+        "eccentricity": 0.0,
+    }
+
+
+def _problem_data(problem):
+    # The VLM-1 constraints carry the vehicle data they were built from; reading it there keeps the
+    # summary consistent with a solve from a non-default data file.
+    owner = getattr(problem.equality, "__self__", None)
+    return getattr(owner, "data", None)
+
+
+def summarize(solution, scenario: str, transcription: str, data=None, resim=None) -> dict[str, Any]:
+    """Summary of one VLM-1 solve in plain Python (JSON-serialisable).
+
+    Arguments:
+        solution: the `OCPSolution` of `solve_vlm1`.
+        scenario: "nominal", "1" or "2" (recorded as given).
+        transcription: "collocation" or "shooting" (recorded as given).
+        data: the vehicle data the problem was built from; default the data inside the problem's
+            constraints, else the packaged data/vlm1.toml.
+        resim: the `Resimulation` of the solution; default `simulate(problem, solution)` (a few seconds).
+
+    Returns:
+        dict with the keys of `REQUIRED_KEYS` and a few more: masses in kg, final orbit from the
+        transcription's last node (`final`) and from the re-simulation (`resim_final`) against the target,
+        NLP size, phase end times [s], propellant margins mp - burnt at the burnout of each stage whose
+        burn is optimised (~0 when Eq. 22 is active), the branch of the launch yaw ("north"/"south" of
+        east), and the per-cycle history of P, Q and the payload.
+    """
+    from .._solve import history_arrays, simulate
+    from ..scenarios.vehicle_data import load_vehicle_data
+
+    problem = solution.problem
+    if data is None:
+        data = _problem_data(problem)
+    if data is None:
+        data = load_vehicle_data()
+    if resim is None:
+        resim = simulate(problem, solution)
+    earth, vehicle = data.earth, data.vehicle
+    traj = solution.trajectory
+    p = {k: _float(v) for k, v in traj.p.items()}
+    sizing = vehicle.sizing_from(p)
+    mp = np.asarray(vehicle.propellant_mass(sizing), dtype=float)
+    ms = np.asarray(vehicle.structural_mass(sizing), dtype=float)
+    mc_ref = _float(vehicle.mc_ref)
+    layout = solution.transcribed.layout
+
+    margins = {}
+    for stage in range(vehicle.n_stages):
+        burning = [i for i, row in enumerate(data.phases) if row.burning == stage + 1]
+        if burning and data.stage_burn_times[stage] is None:
+            burnt = _float(traj.phases[burning[-1]].x[-1, 6 + stage])
+            margins[f"stage_{stage + 1}"] = float(mp[stage]) - burnt
+
+    launch_yaw = _float(traj.phases[0].u[0, 1])
+    history = history_arrays(solution.result)
+    segments = sorted(set(layout.segments))
+    resim_eq = np.asarray(resim.equality, dtype=float)
+    return {
+        "scenario": str(scenario),
+        "transcription": str(transcription),
+        "segments": int(segments[0]) if len(segments) == 1 else [int(s) for s in layout.segments],
+        "payload_kg": p["kc"] * mc_ref,
+        "mp1_kg": float(mp[0]),
+        "mp2_kg": float(mp[1]),
+        "mp3_kg": float(mp[2]),
+        "ms_kg": [float(m) for m in ms],
+        "ms3_kg": _float(vehicle.ms0[2]),
+        "liftoff_mass_kg": _float(vehicle.liftoff_mass(sizing, p["kc"])),
+        "parameters": p,
+        "converged": bool(solution.success),
+        "status": str(solution.result.message),
+        "cycles": int(solution.cycles),
+        "compile_s": float(solution.compile_s),
+        "solve_s": float(solution.solve_s),
+        "nlp": {
+            "variables": int(layout.size),
+            "equalities": int(solution.transcribed.num_eq),
+            "inequalities": int(solution.transcribed.num_ineq),
+            "nodes": int(sum(layout.points)),
+        },
+        "final": orbit_record(earth, traj.phases[-1].x[-1]),
+        "resim_final": orbit_record(earth, resim.phases[-1].x[-1]),
+        "resim_max_equality_residual": float(np.max(np.abs(resim_eq))) if resim_eq.size else 0.0,
+        "resim_integrated": bool(np.all(np.asarray(resim.integrated))),
+        "target": target_record(data),
+        "phase_names": [ph.name for ph in traj.phases],
+        "phase_end_times_s": [float(t) for t in np.asarray(traj.phase_end_times)],
+        "propellant_margins_kg": margins,
+        "launch_yaw_deg": math.degrees(launch_yaw),
+        "yaw_branch": "north" if launch_yaw >= 0.0 else "south",
+        "history": {
+            "P": [float(v) for v in history["P"]],
+            "Q": [float(v) for v in history["Q"]],
+            "payload_kg": [-float(v) * mc_ref for v in history["f"]],
+        },
+    }
+
+
+def _plain(value):
+    # Strict JSON has no NaN/Infinity: a diverged run records them as null rather than an invalid file.
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, bool | int | str) or value is None:
+        return value
+    if isinstance(value, float | np.floating | np.integer):
+        value = value.item() if isinstance(value, np.generic) else value
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        return value
+    raise TypeError(f"cannot write {type(value).__name__} to JSON: {value!r}")
+
+
+def write_json(record: Mapping[str, Any] | Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """Write a summary (or a list of summaries) as indented, strict JSON (non-finite floats -> null).
+
+    Arguments:
+        record: what `summarize` returns, or a list of those.
+        path: the file; its folder is created.
+
+    Returns:
+        The path written.
+
+    Raises:
+        TypeError: for a value that is not plain Python.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_plain(record), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def read_json(path: str | Path):
+    """Read a file written by `write_json`."""
+    return json.loads(Path(path).read_text())
