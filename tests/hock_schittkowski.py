@@ -11,10 +11,14 @@ import dataclasses
 import math
 from collections.abc import Callable
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Problem", "PROBLEMS", "problem"]
+from stagejax.nlp import NLP
+
+__all__ = ["PROBLEMS", "Problem", "problem", "shared_nlp", "slsqp"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -393,7 +397,7 @@ PROBLEMS: tuple[Problem, ...] = (
         ineq=_hs76_d,
         lower=(0.0, 0.0, 0.0, 0.0),
         active_bounds=(2,),
-        active_ineq=(0, 1),
+        active_ineq=(0,),
     ),
     # ---- mixed: equalities, inequalities and bounds
     Problem(
@@ -430,3 +434,96 @@ def problem(name: str) -> Problem:
         if p.name == name:
             return p
     raise ValueError(f"unknown problem {name!r}; known: {[p.name for p in PROBLEMS]}")
+
+
+def slsqp(p: Problem, tol: float = 1e-12, maxiter: int = 500):
+    """Solve `p` with scipy's SLSQP from the same start, with jitted jax gradients and Jacobians.
+
+    Returns:
+        scipy's OptimizeResult.
+    """
+    from scipy.optimize import Bounds, minimize
+
+    x0, lower, upper = p.nlp_arrays()
+    n = x0.shape[0]
+
+    def numpy_fn(f):
+        jf = jax.jit(f)
+        return lambda x: np.asarray(jf(jnp.asarray(x)), dtype=float)
+
+    constraints = []
+    if p.eq is not None:
+        constraints.append({"type": "eq", "fun": numpy_fn(p.eq), "jac": numpy_fn(jax.jacfwd(p.eq))})
+    if p.ineq is not None:
+        # scipy's convention is fun(x) >= 0.
+        constraints.append(
+            {
+                "type": "ineq",
+                "fun": numpy_fn(lambda x: -p.ineq(x)),
+                "jac": numpy_fn(jax.jacfwd(lambda x: -p.ineq(x))),
+            }
+        )
+    bounds = None
+    if lower is not None or upper is not None:
+        lo = np.full(n, -np.inf) if lower is None else np.asarray(lower)
+        hi = np.full(n, np.inf) if upper is None else np.asarray(upper)
+        bounds = Bounds(lo, hi)
+    f = numpy_fn(p.objective)
+    return minimize(
+        lambda x: float(f(x)),
+        np.asarray(x0),
+        jac=numpy_fn(jax.grad(p.objective)),
+        method="SLSQP",
+        bounds=bounds,
+        constraints=constraints,
+        options={"ftol": tol, "maxiter": maxiter},
+    )
+
+
+class _Dispatch(eqx.Module):
+    """Calls functions[index](x); index is an array, so problems of one shape share a compiled solve."""
+
+    index: jax.Array
+    functions: tuple = eqx.field(static=True)
+
+    def __call__(self, x):
+        return jax.lax.switch(self.index, self.functions, x)
+
+
+def _signature(p: Problem):
+    x0 = jnp.asarray(p.x0, float)
+    me = 0 if p.eq is None else jax.eval_shape(p.eq, x0).shape[0]
+    mi = 0 if p.ineq is None else jax.eval_shape(p.ineq, x0).shape[0]
+    return x0.shape[0], me, mi
+
+
+def shared_nlp(p: Problem):
+    """`p` as an NLP whose compiled ESGRA solve is shared by all problems with the same (n, m_e, m_i).
+
+    Compiling the solver dominates the test time (about 2 s a program against milliseconds a solve), so
+    the problems of one shape are dispatched by an array index inside one program (`lax.switch`), with
+    infinite bounds where a problem has none.
+
+    Returns:
+        (nlp, x0).
+    """
+    group = [q for q in PROBLEMS if _signature(q) == _signature(p)]
+    index = jnp.asarray(group.index(p))
+    n, me, mi = _signature(p)
+
+    def dispatch(attr):
+        if getattr(p, attr) is None:
+            return None
+        return _Dispatch(index, tuple(getattr(q, attr) for q in group))
+
+    x0, lower, upper = p.nlp_arrays()
+    return (
+        NLP(
+            _Dispatch(index, tuple(q.objective for q in group)),
+            eq=dispatch("eq"),
+            ineq=dispatch("ineq"),
+            lower=jnp.full(n, -jnp.inf) if lower is None else lower,
+            upper=jnp.full(n, jnp.inf) if upper is None else upper,
+        ),
+        x0,
+    )

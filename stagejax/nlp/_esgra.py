@@ -438,6 +438,7 @@ class _State(eqx.Module):
     gradient: _Gradient
     # step-size memory
     alpha: Array
+    initial: Array  # the next cycle is the first restoration (from the guess)
     # counters
     cycle: Array
     restoration_steps: Array
@@ -473,53 +474,47 @@ def _finite_gradient(gp: _Gradient):
 
 
 def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
+    """State before the first restoration.
+
+    The first restoration runs through the same code as the restorations of the gradient cycles (as a
+    cycle with a zero step, `_State.initial`), which halves the compiled program; the gradient phase it
+    starts from is a placeholder with every variable free and a zero direction.
+    """
     x = jnp.clip(x0, lb[: fn.n], ub[: fn.n])
     # Slacks start at the inequality margin (sgra.md): an inactive constraint starts exactly satisfied.
-    s = jnp.maximum(-fn.ineq(x), 0.0)
-    z = jnp.concatenate([x, s])
+    z = jnp.concatenate([x, jnp.maximum(-fn.ineq(x), 0.0)])
     g = fn.constraints(z)
     jac = fn.jacobian(z)
-    all_free = jnp.ones(z.shape, bool)
     # The first restoration holds no bound a priori (a guess far from feasibility would otherwise stall);
-    # the step cap still keeps it in the box and blocks variables that it pushes outward.
-    rs = _restore(
-        fn,
-        opts,
-        lb,
-        ub,
-        z,
-        g,
-        jac,
-        _factorize(jac, all_free, opts.ridge),
-        all_free,
-        True,
-        opts.max_initial_restoration_steps,
+    # the step cap still keeps it in the box and blocks the variables that it pushes outward.
+    all_free = jnp.ones(z.shape, bool)
+    zero = jnp.zeros((), z.dtype)
+    placeholder = _Gradient(
+        jac=jac,
+        factor=_factorize(jac, all_free, opts.ridge),
+        free=all_free,
+        lam=jnp.zeros(g.shape, z.dtype),
+        residual=jnp.zeros(z.shape, z.dtype),
+        Q=zero,
+        released=jnp.asarray(False),
+        direction=jnp.zeros(z.shape, z.dtype),
+        slope=zero,
     )
-    f = fn.objective(rs.z)
-    gp = _gradient_phase(fn, opts, rs.z, lb, ub, None)
-    finite = jnp.isfinite(f) & _finite_gradient(gp)
-    converged = rs.ok & finite & (gp.Q <= opts.eps_q) & ~gp.released
-    status = jnp.where(
-        ~rs.ok,
-        _code(Status.restoration_failed),
-        jnp.where(~finite, _code(Status.nonfinite), jnp.where(converged, _code(Status.converged), -1)),
-    )
-    K = opts.max_cycles + 1
-    nan = jnp.full((K,), jnp.nan, z.dtype)
-    history = _record(History(nan, nan, nan, nan, nan), 0, rs.P, gp.Q, f, _violation(fn, rs.z, rs.g), jnp.nan)
+    nan = jnp.full((opts.max_cycles + 1,), jnp.nan, z.dtype)
     return _State(
-        z=rs.z,
-        f=f,
-        g=rs.g,
-        P=rs.P,
-        gradient=gp,
+        z=z,
+        f=fn.objective(z),
+        g=g,
+        P=jnp.dot(g, g),
+        gradient=placeholder,
         alpha=jnp.asarray(jnp.nan, z.dtype),
+        initial=jnp.asarray(True),
         cycle=jnp.asarray(0),
-        restoration_steps=rs.steps,
-        jacobian_evaluations=2 + rs.jacobian_evaluations,
-        done=status >= 0,
-        status=jnp.where(status >= 0, status, _code(Status.max_cycles)).astype(jnp.int32),
-        history=history,
+        restoration_steps=jnp.asarray(0),
+        jacobian_evaluations=jnp.asarray(1),
+        done=jnp.asarray(False),
+        status=jnp.asarray(_code(Status.max_cycles), jnp.int32),
+        history=History(nan, nan, nan, nan, nan),
     )
 
 
@@ -536,49 +531,47 @@ def _step_size(fn, opts: ESGRA, s: _State, lb, ub):
     alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
     alpha = jnp.minimum(alpha, t_max)
     if opts.step_rule == "quadratic":
-        # F = f + lambda^T g with lambda frozen; g ~ 0 at z, so F(0) is f to first order but is kept exact.
+        # F = f + lambda^T g with lambda frozen and no restoration inside the search.
         F0 = s.f + jnp.dot(gp.lam, s.g)
-        for _ in range(2):
+
+        def interpolate(_, alpha):
             y = move(alpha)
             Ft = fn.objective(y) + jnp.dot(gp.lam, fn.constraints(y))
             curvature = Ft - F0 - gp.slope * alpha
             new = jnp.where(curvature > 0, -gp.slope * alpha**2 / (2 * curvature), 4.0 * alpha)
             new = jnp.clip(new, 0.1 * alpha, 10.0 * alpha)
             new = jnp.where(jnp.isfinite(Ft), new, 0.1 * alpha)
-            alpha = jnp.minimum(new, t_max)
-    return alpha, move
+            return jnp.minimum(new, t_max)
+
+        alpha = lax.fori_loop(0, 2, interpolate, alpha)
+    # The first restoration is a cycle with a zero step.
+    return jnp.where(s.initial, 0.0, alpha), move
 
 
 def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     """One gradient cycle: step size, trial step, restoration, acceptance, new gradient phase."""
     gp = s.gradient
     alpha0, move = _step_size(fn, opts, s, lb, ub)
+    F_old = s.f + jnp.dot(gp.lam, s.g)
+    max_steps = jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps)
+    max_tries = jnp.where(s.initial, 1, opts.max_restorations)
 
     def attempt(c):
-        tries, alpha, _, z, g, P, steps, jevals = c
+        tries, alpha, _, _, z, g, P, steps, jevals = c
         y = move(alpha)
         rs = _restore(
-            fn,
-            opts,
-            lb,
-            ub,
-            y,
-            fn.constraints(y),
-            gp.jac,
-            gp.factor,
-            gp.free,
-            False,
-            opts.max_restoration_steps,
+            fn, opts, lb, ub, y, fn.constraints(y), gp.jac, gp.factor, gp.free, s.initial, max_steps
         )
         # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
         # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
         # large as the decrease, so an f test would accept steps that only trade feasibility (sgra.md).
         F_new = fn.objective(rs.z) + jnp.dot(gp.lam, rs.g)
-        ok = rs.ok & jnp.isfinite(F_new) & (F_new < F_old)
+        ok = rs.ok & jnp.isfinite(F_new) & (s.initial | (F_new < F_old))
         return (
             tries + 1,
             jnp.where(ok, alpha, 0.5 * alpha),
             ok,
+            rs.ok,
             rs.z,
             rs.g,
             rs.P,
@@ -586,11 +579,11 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
             jevals + rs.jacobian_evaluations,
         )
 
-    F_old = s.f + jnp.dot(gp.lam, s.g)
     zero = jnp.asarray(0)
-    carry = (zero, alpha0, jnp.asarray(False), s.z, s.g, s.P, zero, zero)
-    tries, alpha, accepted, z, g, P, steps, jevals = lax.while_loop(
-        lambda c: ~c[2] & (c[0] < opts.max_restorations), attempt, carry
+    no = jnp.asarray(False)
+    carry = (zero, alpha0, no, no, s.z, s.g, s.P, zero, zero)
+    tries, alpha, accepted, restored, z, g, P, steps, jevals = lax.while_loop(
+        lambda c: ~c[2] & (c[0] < max_tries), attempt, carry
     )
     z = jnp.where(accepted, z, s.z)
     g = jnp.where(accepted, g, s.g)
@@ -599,12 +592,17 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     new_gp = _gradient_phase(fn, opts, z, lb, ub, gp)
     new_gp = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), new_gp, gp)
 
-    cycle = s.cycle + accepted.astype(s.cycle.dtype)
+    cycle = s.cycle + (accepted & ~s.initial).astype(s.cycle.dtype)
     finite = jnp.isfinite(f) & _finite_gradient(new_gp)
     converged = (P <= opts.eps_p) & (new_gp.Q <= opts.eps_q) & ~new_gp.released
+    failure = jnp.where(
+        s.initial,
+        jnp.where(restored, _code(Status.nonfinite), _code(Status.restoration_failed)),
+        _code(Status.step_failed),
+    )
     status = jnp.where(
         ~accepted,
-        _code(Status.step_failed),
+        failure,
         jnp.where(
             ~finite,
             _code(Status.nonfinite),
@@ -612,8 +610,10 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
         ),
     ).astype(jnp.int32)
     done = ~accepted | ~finite | converged | (cycle >= opts.max_cycles)
-    history = _record(s.history, cycle, P, new_gp.Q, f, _violation(fn, z, g), alpha)
-    history = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), history, s.history)
+    recorded = _record(
+        s.history, cycle, P, new_gp.Q, f, _violation(fn, z, g), jnp.where(s.initial, jnp.nan, alpha)
+    )
+    history = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), recorded, s.history)
     if opts.verbose:
         jax.debug.print(
             "ESGRA cycle {k}: f = {f:.12e}  P = {P:.3e}  Q = {Q:.3e}  alpha = {a:.3e}  tries = {t}  "
@@ -634,7 +634,8 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
         g=g,
         P=P,
         gradient=new_gp,
-        alpha=jnp.where(accepted, alpha, s.alpha),
+        alpha=jnp.where(accepted & ~s.initial, alpha, s.alpha),
+        initial=jnp.asarray(False),
         cycle=cycle,
         restoration_steps=s.restoration_steps + steps,
         jacobian_evaluations=s.jacobian_evaluations + jevals + accepted.astype(jevals.dtype),
@@ -650,9 +651,11 @@ def _postprocess(fn, s: _State, lb, ub) -> Solution:
     lo, hi = _at_bounds(s.z, lb, ub)
     held = ~gp.free
     r = gp.residual[:n]
+    # An inequality whose slack is free is inactive: its multiplier is zero (the least-squares estimate
+    # differs from zero only by the optimality error, |lambda_i| <= sqrt(Q)).
     multipliers = Multipliers(
         eq=gp.lam[:me],
-        ineq=gp.lam[me:],
+        ineq=jnp.where(held[n:], gp.lam[me:], 0.0),
         lower=jnp.where(held[:n] & lo[:n], r, 0.0),
         upper=jnp.where(held[:n] & hi[:n], -r, 0.0),
     )

@@ -1,0 +1,335 @@
+"""Tests of ESGRA against published Hock-Schittkowski optima, scipy SLSQP and the KKT conditions."""
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hock_schittkowski import PROBLEMS, problem, shared_nlp, slsqp
+
+from stagejax.nlp import ESGRA, NLP, Status, minimize
+
+# Q = |grad L|^2 <= 1e-12 leaves |grad L| <= 1e-6, so f is within ~1e-12 of a nondegenerate optimum: far
+# inside the 1e-6 test tolerance, yet above the round-off floor of F on these O(1-100) problems.
+SOLVER = ESGRA(eps_q=1e-12, max_cycles=200)
+
+# HS49 is left out: its minimum is degenerate ((x4 - 1)^4 + (x5 - 1)^6), where a first-order method creeps
+# (it reaches f = 6e-10 but not Q <= 1e-12 in 500 cycles); it stays in the benchmark.
+TESTED = [p.name for p in PROBLEMS if p.name != "HS49"]
+
+
+def _nlp(p):
+    x0, lower, upper = p.nlp_arrays()
+    return NLP(p.objective, eq=p.eq, ineq=p.ineq, lower=lower, upper=upper), x0
+
+
+@functools.cache
+def _solved(name):
+    """One solve per problem, shared by the tests below (one compiled program per problem shape)."""
+    nlp, x0 = shared_nlp(problem(name))
+    return _solve_shared(nlp, x0)
+
+
+@eqx.filter_jit
+def _solve_shared(nlp, x0):
+    return minimize(nlp, x0, SOLVER, throw=False)
+
+
+@functools.cache
+def _slsqp(name):
+    return slsqp(problem(name), tol=1e-10)
+
+
+def _close_to_optimum(f, f_star):
+    # Relative 1e-6 (HS71's f* is printed to 9 digits), absolute 1e-8 where f* = 0.
+    if f_star == 0:
+        return abs(f) <= 1e-8
+    return abs(f - f_star) <= 1e-6 * abs(f_star)
+
+
+@pytest.mark.parametrize("name", TESTED)
+def test_reaches_published_optimum(name):
+    p = problem(name)
+    sol = _solved(name)
+    assert bool(sol.success), sol.message
+    assert sol.status == Status.converged
+    assert _close_to_optimum(float(sol.objective), p.f_star), (float(sol.objective), p.f_star)
+    assert float(sol.violation) <= 1e-8
+    assert np.all(np.isfinite(np.asarray(sol.x)))
+    if p.lower is not None:
+        assert np.all(np.asarray(sol.x) >= np.asarray(p.lower))
+    if p.upper is not None:
+        assert np.all(np.asarray(sol.x) <= np.asarray(p.upper))
+
+
+@pytest.mark.parametrize("name", TESTED)
+def test_agrees_with_slsqp(name):
+    p = problem(name)
+    ref = _slsqp(name)
+    sol = _solved(name)
+    # SLSQP sometimes stops with "positive directional derivative" at the optimum; judge its f, not its flag.
+    if _close_to_optimum(ref.fun, p.f_star):
+        assert _close_to_optimum(float(sol.objective), ref.fun) or abs(float(sol.objective) - ref.fun) <= 1e-8
+    else:
+        # Where SLSQP misses f*, ESGRA must be at least as good.
+        assert float(sol.objective) <= ref.fun + 1e-8
+
+
+def _kkt_residual(p, sol):
+    """grad f + J_eq^T eq + J_ineq^T ineq - lower + upper at sol.x."""
+    x = sol.x
+    r = jax.grad(p.objective)(x)
+    m = sol.multipliers
+    if p.eq is not None:
+        r = r + jax.jacfwd(p.eq)(x).T @ m.eq
+    if p.ineq is not None:
+        r = r + jax.jacfwd(p.ineq)(x).T @ m.ineq
+    return r - m.lower + m.upper
+
+
+@pytest.mark.parametrize("name", TESTED)
+def test_multipliers_satisfy_kkt(name):
+    p = problem(name)
+    sol = _solved(name)
+    x = np.asarray(sol.x)
+    m = sol.multipliers
+    # Stationarity: the free components of the residual are bounded by sqrt(Q) <= 1e-6; the held ones are
+    # zero by construction of the bound multipliers. 1e-5 leaves room for the Jacobian at the final point.
+    assert np.max(np.abs(np.asarray(_kkt_residual(p, sol))), initial=0.0) <= 1e-5
+    # Sign and complementarity (a released bound or slack has a zero multiplier; an active one is held).
+    assert np.all(np.asarray(m.lower) >= 0) and np.all(np.asarray(m.upper) >= 0)
+    if p.lower is not None:
+        gap = np.where(np.isfinite(p.lower), x - np.asarray(p.lower), 0.0)
+        assert np.all(np.abs(np.asarray(m.lower) * gap) <= 1e-10)
+    if p.upper is not None:
+        gap = np.where(np.isfinite(p.upper), np.asarray(p.upper) - x, 0.0)
+        assert np.all(np.abs(np.asarray(m.upper) * gap) <= 1e-10)
+    if p.ineq is not None:
+        d = np.asarray(p.ineq(sol.x))
+        mu = np.asarray(m.ineq)
+        assert np.all(mu >= -1e-6), mu
+        assert np.all(np.abs(mu * d) <= 1e-8), mu * d
+
+
+@pytest.mark.parametrize("name", [p.name for p in PROBLEMS if p.active_bounds or p.active_ineq])
+def test_active_set_at_optimum(name):
+    p = problem(name)
+    sol = _solved(name)
+    x = np.asarray(sol.x)
+    m = sol.multipliers
+    for j in p.active_bounds:
+        at_lower = p.lower is not None and x[j] == p.lower[j]
+        at_upper = p.upper is not None and x[j] == p.upper[j]
+        # Held exactly at the bound (the step cap lands it there; no loose snapping).
+        assert at_lower or at_upper, (j, x[j])
+        assert float(m.lower[j] + m.upper[j]) > 0
+    if p.active_ineq:
+        d = np.asarray(p.ineq(sol.x))
+        mu = np.asarray(m.ineq)
+        for i in p.active_ineq:
+            assert abs(d[i]) <= 1e-8 and mu[i] > 0, (i, d[i], mu[i])
+        inactive = [i for i in range(d.shape[0]) if i not in p.active_ineq]
+        assert np.all(d[inactive] < -1e-3) and np.all(mu[inactive] == 0)
+
+
+def test_history_is_padded_and_feasible():
+    sol = _solved("HS71")
+    k = int(sol.iterations)
+    h = sol.history
+    assert h.P.shape == h.Q.shape == h.f.shape == h.violation.shape == (SOLVER.max_cycles + 1,)
+    assert np.all(np.isfinite(np.asarray(h.f[: k + 1])))
+    assert np.all(np.isnan(np.asarray(h.f[k + 1 :])))
+    assert np.all(np.asarray(h.P[: k + 1]) <= SOLVER.eps_p)
+    assert float(h.Q[k]) == pytest.approx(float(sol.Q))
+    assert float(h.f[k]) == float(sol.objective)
+    # Every accepted step lowers F = f + lambda^T c with |c| <= 1e-10, so f itself is monotone to ~1e-9.
+    assert np.all(np.diff(np.asarray(h.f[: k + 1])) <= 1e-9)
+
+
+# ------------------------------------------------------------------------------------ failure statuses
+
+
+INFEASIBLE = {
+    "inconsistent linear equalities (rank-deficient A)": (
+        NLP(lambda x: jnp.sum(x**2), eq=lambda x: jnp.array([x[0] + x[1] - 1, x[0] + x[1] - 2])),
+        jnp.array([0.3, 0.1]),
+    ),
+    "x^2 + 1 = 0": (NLP(lambda x: jnp.sum(x**2), eq=lambda x: jnp.array([x[0] ** 2 + 1])), jnp.array([1.0])),
+    "bounds exclude the equality": (
+        NLP(lambda x: jnp.sum(x), eq=lambda x: jnp.array([x[0] + x[1] + 1]), lower=jnp.zeros(2)),
+        jnp.array([1.0, 2.0]),
+    ),
+    "empty inequality": (
+        NLP(lambda x: x[0], ineq=lambda x: jnp.array([x[0] ** 2 + x[1] ** 2 + 1])),
+        jnp.array([0.5, -0.5]),
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(INFEASIBLE))
+def test_infeasible_problem_reports_restoration_failure(case):
+    nlp, x0 = INFEASIBLE[case]
+    sol = minimize(nlp, x0, SOLVER, throw=False)
+    assert not bool(sol.success)
+    assert sol.status == Status.restoration_failed
+    assert sol.message.startswith("restoration failed: the constraints could not be satisfied")
+    assert np.all(np.isfinite(np.asarray(sol.x)))
+    with pytest.raises(Exception, match="restoration failed: the constraints could not be satisfied"):
+        jax.block_until_ready(minimize(nlp, x0, SOLVER, throw=True))
+
+
+def test_nonfinite_objective_is_a_failure_not_an_answer():
+    nlp = NLP(lambda x: jnp.log(x[0]) + x[1] ** 2, eq=lambda x: jnp.array([x[0] + x[1] + 2]))
+    sol = minimize(nlp, jnp.array([-1.0, -1.0]), SOLVER, throw=False)
+    assert not bool(sol.success)
+    assert sol.status == Status.nonfinite
+
+
+def test_max_cycles_status():
+    nlp, x0 = _nlp(problem("HS28"))
+    sol = minimize(nlp, x0, ESGRA(eps_q=1e-12, max_cycles=2), throw=False)
+    assert sol.status == Status.max_cycles and int(sol.iterations) == 2
+    with pytest.raises(Exception, match="maximum number of cycles reached"):
+        jax.block_until_ready(minimize(nlp, x0, ESGRA(eps_q=1e-12, max_cycles=2)))
+
+
+def test_bad_structure_raises_value_error():
+    nlp, _ = _nlp(problem("HS71"))
+    with pytest.raises(ValueError, match="x0"):
+        minimize(nlp, jnp.ones((2, 2)))
+    with pytest.raises(ValueError, match="NLP.lower"):
+        minimize(NLP(lambda x: x @ x, lower=jnp.zeros(3)), jnp.ones(2))
+    with pytest.raises(ValueError, match="step_rule"):
+        ESGRA(step_rule="golden")
+    with pytest.raises(ValueError, match="scalar"):
+        minimize(NLP(lambda x: x), jnp.ones(2))
+
+
+# ------------------------------------------------------------------------------------- options, jac
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(conjugate_gradient=False),
+        dict(step_rule="backtracking"),
+    ],
+    ids=["plain-gradient", "backtracking"],
+)
+def test_other_step_options_converge(options):
+    # HS71 exercises everything at once: an equality, an active inequality and an active bound.
+    p = problem("HS71")
+    nlp, x0 = _nlp(p)
+    sol = minimize(nlp, x0, ESGRA(eps_q=1e-12, max_cycles=300, **options), throw=False)
+    assert bool(sol.success), sol.message
+    assert _close_to_optimum(float(sol.objective), p.f_star)
+
+
+def test_supplied_jacobian_matches_autodiff():
+    p = problem("HS40")
+    x0 = jnp.asarray(p.x0)
+
+    def jac(x):
+        x1, x2, x3, x4 = x
+        return jnp.array(
+            [[3 * x1**2, 2 * x2, 0.0, 0.0], [2 * x1 * x4, 0.0, -1.0, x1**2], [0.0, -1.0, 0.0, 2 * x4]]
+        )
+
+    sol = minimize(NLP(p.objective, eq=p.eq, eq_jac=jac), x0, SOLVER)
+    ref = _solved("HS40")
+    assert int(sol.iterations) == int(ref.iterations)
+    np.testing.assert_allclose(np.asarray(sol.x), np.asarray(ref.x), rtol=1e-10, atol=1e-12)
+
+
+# -------------------------------------------------------------------------- jit, vmap and no retracing
+
+
+class _HS71Sphere(eqx.Module):
+    """HS71's equality with a sweepable radius: sum x^2 = radius2."""
+
+    radius2: jax.Array
+
+    def __call__(self, x):
+        return jnp.array([jnp.sum(x**2) - self.radius2])
+
+
+class _HS71Product(eqx.Module):
+    """HS71's inequality with a sweepable level: x1 x2 x3 x4 >= level."""
+
+    level: jax.Array
+
+    def __call__(self, x):
+        return jnp.array([self.level - jnp.prod(x)])
+
+
+def _hs71(radius2, level):
+    p = problem("HS71")
+    return NLP(
+        p.objective,
+        eq=_HS71Sphere(jnp.asarray(radius2, float)),
+        ineq=_HS71Product(jnp.asarray(level, float)),
+        lower=jnp.ones(4),
+        upper=jnp.full(4, 5.0, float),
+    )
+
+
+X0_HS71 = jnp.array([1.0, 5.0, 5.0, 1.0])
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=1)
+def _solve_one(nlp, x0):
+    return minimize(nlp, x0, SOLVER, throw=False)
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=1)
+def _solve_batch(nlp, x0):
+    return eqx.filter_vmap(lambda n, x: minimize(n, x, SOLVER, throw=False))(nlp, x0)
+
+
+def test_new_parameter_values_do_not_retrace():
+    objectives = []
+    for radius2, level in [(40.0, 25.0), (41.0, 24.0), (39.5, 25.5)]:
+        sol = _solve_one(_hs71(radius2, level), X0_HS71)
+        assert bool(sol.success)
+        objectives.append(float(sol.objective))
+    # Different parameters, different optima: the values reached the compiled solve as data.
+    assert len(set(objectives)) == 3
+    assert objectives[0] == pytest.approx(17.0140173, rel=1e-6)
+
+
+def test_vmap_over_perturbed_problems_equals_loop():
+    key = jax.random.PRNGKey(0)
+    k1, k2 = jax.random.split(key)
+    radius2 = 40.0 + jax.random.uniform(k1, (16,), minval=-1.0, maxval=1.0)
+    level = 25.0 + jax.random.uniform(k2, (16,), minval=-1.0, maxval=1.0)
+    batch = eqx.filter_vmap(_hs71)(radius2, level)
+    x0 = jnp.broadcast_to(X0_HS71, (16, 4))
+    sols = _solve_batch(batch, x0)
+    assert sols.x.shape == (16, 4) and sols.status._value.shape == (16,)
+    assert np.all(np.asarray(sols.success))
+    for i in range(16):
+        single = _solve_one(_hs71(radius2[i], level[i]), X0_HS71)
+        # The batched program runs the same algorithm, but XLA's batched matrix products sum in another
+        # order, so the two runs differ by round-off and may cross a stopping test one cycle apart. Both
+        # stop with |grad L| <= sqrt(eps_q) = 1e-6, which bounds their distance in x (curvature ~ 1) and
+        # makes f agree to second order.
+        assert int(sols.code[i]) == int(single.code)
+        assert abs(int(sols.iterations[i]) - int(single.iterations)) <= 1
+        np.testing.assert_allclose(np.asarray(sols.x[i]), np.asarray(single.x), atol=1e-6)
+        np.testing.assert_allclose(float(sols.objective[i]), float(single.objective), rtol=1e-11)
+    # A second batch with new values reuses the compiled batch solve (assert_max_traces), and reports
+    # per-case status without raising: level 700 > (40/4)^2 = 100, the largest product of four numbers
+    # whose squares sum to 40, makes every third case infeasible.
+    infeasible = jnp.arange(16) % 3 == 1
+    sols = _solve_batch(eqx.filter_vmap(_hs71)(radius2, jnp.where(infeasible, 700.0, level)), x0)
+    np.testing.assert_array_equal(np.asarray(sols.success), ~np.asarray(infeasible))
+    messages = sols.message
+    assert all(
+        m == (Status[Status.restoration_failed] if bad else Status[Status.converged])
+        for m, bad in zip(messages, np.asarray(infeasible), strict=True)
+    )
+    assert np.all(np.isfinite(np.asarray(sols.x)))
