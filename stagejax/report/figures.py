@@ -18,7 +18,7 @@ import numpy as np
 from .tables import MP_REF_KG, PAPER, PAYLOAD_NOMINAL_KG, SCENARIO_LABELS
 
 _OPT = {"color": "C0", "lw": 1.8}
-_GUESS = {"color": "0.55", "lw": 1.2, "ls": "--"}
+_GUESS = {"color": "C7", "lw": 1.5, "ls": (0, (1, 1.5))}
 
 
 def _figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.2)):
@@ -146,9 +146,9 @@ def convergence_figures(
     """
     out_dir = Path(out_dir)
     paths = []
-    for key, ylabel, suffix, figs in (
-        ("Q", "optimality measure Q [-]", "optimality", "4/10"),
-        ("payload_kg", "payload [kg]", "payload_history", "5/11"),
+    for key, ylabel, suffix, title in (
+        ("Q", "optimality measure Q [-]", "optimality", "Optimality measure Q per cycle (paper Figs. 4/10)"),
+        ("payload_kg", "payload [kg]", "payload_history", "Payload per cycle (paper Figs. 5/11)"),
     ):
         fig, axes = _figure()
         ax = axes[0, 0]
@@ -176,7 +176,7 @@ def convergence_figures(
                     )
         _style(ax, "cycle", ylabel)
         ax.xaxis.get_major_locator().set_params(integer=True)
-        ax.set_title(f"{ylabel.split(' [')[0].capitalize()} per cycle (paper Figs. {figs})", fontsize=10)
+        ax.set_title(title, fontsize=10)
         ax.legend(fontsize=8, frameon=False)
         paths.append(_save(fig, out_dir / f"{name}_{suffix}.png"))
     return paths
@@ -222,14 +222,14 @@ def propellant_figure(
         mp = np.asarray([s.get(f"mp{k}_kg", math.nan) for s in cases], dtype=float) * 1e-3
         ax.bar(x, mp, 0.6, bottom=bottom, color=color, label=f"stage {k}")
         for xi, b, m in zip(x, bottom, mp, strict=True):
-            if m > 0.6:
+            if m > 1.5:
                 ax.text(xi, b + m / 2, f"{m:.2f}", ha="center", va="center", fontsize=7, color="white")
         bottom = bottom + mp
     _style(ax, "", "propellant mass [t]")
     ax.set_xticks(x, labels, fontsize=8)
     ax.set_title("Propellant distribution (paper Fig. 3)", fontsize=10)
-    ax.legend(fontsize=8, frameon=False, loc="upper right")
-    ax.set_ylim(0.0, bottom.max() * 1.15)
+    ax.legend(fontsize=8, frameon=False, loc="upper center", ncol=3)
+    ax.set_ylim(0.0, bottom.max() * 1.2)
 
     payload = np.asarray([s["payload_kg"] for s in cases], dtype=float)
     colors = [f"C{3 + order.get(s['scenario'], 3)}" for s in cases]

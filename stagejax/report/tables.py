@@ -97,7 +97,7 @@ def mass_table(summary: Mapping[str, Any]) -> str:
         ("mp2 [kg]", _num(summary["mp2_kg"]), _num(paper.get("mp2_kg"), ".1f", approx)),
         ("mp2 - 12 040 kg [kg]", _num(summary["mp2_kg"] - MP_REF_KG, "+.1f"), _paper_mp2_change(paper)),
         ("mp1 + mp2 [kg]", _num(total), _num(paper_total, ".1f", summary["scenario"] == "1")),
-        ("ms3 (calibrated) [kg]", _num(summary["ms3_kg"]), "-"),
+        ("ms3 (data file) [kg]", _num(summary["ms3_kg"]), "-"),
         ("lift-off mass [kg]", _num(summary["liftoff_mass_kg"]), "-"),
     ]
     for name, value in summary["propellant_margins_kg"].items():
