@@ -10,11 +10,12 @@ Inequalities: the problem's inequalities (<= 0).
 
 Sparsity exploited. A segment's defect rows depend only on the state points of that segment, the free
 control nodes at its two ends, the control-law parameters of its phase, the durations and the static
-parameters. Boundary rows (continuity, boundary conditions, inequalities) depend only on the first and
-last state point of each phase and on those same few global columns. From this pattern (built by index
-bookkeeping, not by probing) the columns are coloured greedily so that no two columns of one colour share
-a row; the Jacobian is then K forward-mode products (K = number of colours, about 3n + 40 instead of the
-~ 7 (N + 1) n columns) and is scattered back into a dense array.
+parameters. From this pattern (built by index bookkeeping, not by probing) the columns are coloured
+greedily so that no two columns of one colour share a row; the defect Jacobian is then K forward-mode
+products (K = number of colours, about 2n plus the few global columns, instead of all ~ P (N + 1) n
+columns) and is scattered back into a dense array. Boundary rows (continuity, boundary conditions,
+inequalities) depend only on the first and last state point of each phase and on those same global
+columns: their Jacobian is forward mode over that short list of columns alone.
 """
 
 from __future__ import annotations
@@ -258,7 +259,7 @@ class TranscribedProblem(eqx.Module):
     lower: Array
     upper: Array
     eq_pattern: ColoredJacobian
-    ineq_pattern: ColoredJacobian | None
+    boundary_cols: Array
     num_eq: int = eqx.field(static=True)
     num_ineq: int = eqx.field(static=True)
     groups: tuple[tuple[int, ...], ...] = eqx.field(static=True)
@@ -302,12 +303,16 @@ class TranscribedProblem(eqx.Module):
         """Objective of the problem at z."""
         return self.problem.objective(self.boundary(self.decode(z)))
 
-    def eq(self, z: Array) -> Array:
-        """All equality constraints (defects, continuity, the problem's equalities), scaled."""
-        prob = self.problem
+    def defect_eq(self, z: Array) -> Array:
+        """The transcription's defects of all phases and segments, flattened (scaled)."""
         d = self.decode(z)
-        b = self.boundary(d)
-        parts = [D.ravel() for D in self.method.defects(prob, self.groups, d)]
+        return jnp.concatenate([D.ravel() for D in self.method.defects(self.problem, self.groups, d)])
+
+    def boundary_eq(self, z: Array) -> Array:
+        """State and control continuity between phases and the problem's equalities (scaled)."""
+        prob = self.problem
+        b = self.boundary(self.decode(z))
+        parts = [jnp.zeros(0)]
         if len(prob.phases) > 1:
             parts.append(((b.x_start[1:] - b.x_end[:-1]) / prob.state_scale).ravel())
         links = control_links(prob)
@@ -317,6 +322,10 @@ class TranscribedProblem(eqx.Module):
             parts.append(jnp.atleast_1d(prob.equality(b)))
         return jnp.concatenate(parts)
 
+    def eq(self, z: Array) -> Array:
+        """All equality constraints: defects, then continuity and the problem's equalities."""
+        return jnp.concatenate([self.defect_eq(z), self.boundary_eq(z)])
+
     def ineq(self, z: Array) -> Array:
         """The problem's inequalities (<= 0) at z."""
         b = self.boundary(self.decode(z))
@@ -324,15 +333,21 @@ class TranscribedProblem(eqx.Module):
             return jnp.zeros(0)
         return jnp.atleast_1d(self.problem.inequality(b))
 
+    def _boundary_jacobian(self, fun, z: Array) -> Array:
+        # Boundary rows depend only on the few columns in boundary_cols: forward mode over those alone.
+        cols = self.boundary_cols
+        small = jax.jacfwd(lambda zb: fun(z.at[cols].set(zb)))(z[cols])
+        return jnp.zeros((small.shape[0], z.shape[0]), z.dtype).at[:, cols].set(small)
+
     def eq_jac(self, z: Array) -> Array:
-        """Jacobian of `eq` (dense), computed from the coloured sparsity pattern."""
-        return self.eq_pattern(self.eq, z)
+        """Jacobian of `eq` (dense): coloured forward mode for the defects, then the boundary rows."""
+        return jnp.concatenate(
+            [self.eq_pattern(self.defect_eq, z), self._boundary_jacobian(self.boundary_eq, z)]
+        )
 
     def ineq_jac(self, z: Array) -> Array:
         """Jacobian of `ineq` (dense)."""
-        if self.ineq_pattern is None:
-            return jnp.zeros((0, z.shape[0]))
-        return self.ineq_pattern(self.ineq, z)
+        return self._boundary_jacobian(self.ineq, z)
 
     @property
     def nlp(self):
@@ -520,7 +535,7 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         jnp.asarray(lower, dtype=float),
         jnp.asarray(upper, dtype=float),
         color_pattern(eq_rows, offset),
-        None,
+        jnp.asarray(brow, dtype=jnp.int32),
         0,
         0,
         phase_groups(problem),
@@ -528,17 +543,14 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     z = jnp.zeros(offset)
     num_eq = jax.eval_shape(draft.eq, z).shape[0]
     num_ineq = jax.eval_shape(draft.ineq, z).shape[0]
-    n_boundary_eq = num_eq - len(eq_rows)
-    eq_pattern = color_pattern(eq_rows + [brow] * n_boundary_eq, offset)
-    ineq_pattern = color_pattern([brow] * num_ineq, offset) if num_ineq else None
     return TranscribedProblem(
         problem,
         transcription,
         layout,
         draft.lower,
         draft.upper,
-        eq_pattern,
-        ineq_pattern,
+        draft.eq_pattern,
+        draft.boundary_cols,
         num_eq,
         num_ineq,
         draft.groups,
