@@ -46,8 +46,18 @@ def _num(value, fmt: str = ".1f", approx: bool = False) -> str:
     return f"~{text}" if approx else text
 
 
+def _numeric(cell: str) -> bool:
+    if cell in ("-", ""):
+        return True
+    try:
+        float(cell.lstrip("~").split(" ")[0])
+    except ValueError:
+        return False
+    return True
+
+
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]], title: str = "") -> str:
-    """An aligned plain-text table: first column left-aligned, the others right-aligned.
+    """An aligned plain-text table: numeric columns right-aligned, text columns left-aligned.
 
     Arguments:
         headers: column titles (with units).
@@ -59,9 +69,10 @@ def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]], title: s
     """
     cells = [[str(h) for h in headers]] + [[str(c) for c in row] for row in rows]
     widths = [max(len(row[j]) for row in cells) for j in range(len(headers))]
+    right = [j > 0 and all(_numeric(row[j]) for row in cells[1:]) for j in range(len(headers))]
 
     def line(row):
-        parts = [row[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True)]
+        parts = [c.rjust(w) if r else c.ljust(w) for c, w, r in zip(row, widths, right, strict=True)]
         return "  ".join(parts).rstrip()
 
     rule = "  ".join("-" * w for w in widths)
@@ -157,7 +168,7 @@ def solver_table(summary: Mapping[str, Any]) -> str:
         ("converged", "yes" if summary["converged"] else "NO", "yes"),
         ("compile time [s]", _num(summary["compile_s"]), "-"),
         ("warm solve time [s]", _num(summary["solve_s"], ".2f"), "-"),
-        ("launch yaw [deg]", f"{summary['launch_yaw_deg']:+.3f} ({summary['yaw_branch']} of east)", "-"),
+        ("launch yaw [deg]", _launch_yaw(summary), "-"),
     ]
     title = (
         f"NLP and solver, {SCENARIO_LABELS.get(summary['scenario'], summary['scenario'])}, "
@@ -165,6 +176,12 @@ def solver_table(summary: Mapping[str, Any]) -> str:
     )
     text = format_table(("quantity", "this run", "paper"), rows, title)
     return f"{text}\nstatus: {summary['status']}"
+
+
+def _launch_yaw(summary: Mapping[str, Any]) -> str:
+    yaw = summary.get("launch_yaw_deg")
+    branch = f"{summary['yaw_branch']} of east"
+    return branch if yaw is None else f"{yaw:+.3f} ({branch})"
 
 
 def case_report(summary: Mapping[str, Any]) -> str:
