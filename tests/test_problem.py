@@ -1,0 +1,259 @@
+"""Problems: build-time errors, the VLM-1 problem against shared/reference/vlm1.md (phases, laws,
+durations, NLP sizes counted by hand), its default guess against an independent tight forward
+simulation and scipy's DOP853, and `simulate` re-flying a brachistochrone optimum.
+"""
+
+import math
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import nlp_cache as nc
+from helpers.brachistochrone import Brachistochrone, brachistochrone_problem
+from scipy.integrate import solve_ivp
+
+from stagejax import simulate
+from stagejax.problem import Constant, Free, GravityTurn, Linear, Parameter, Phase, Problem, simulate_phases
+from stagejax.scenarios.vlm1 import vlm1_problem
+from stagejax.transcription import HermiteSimpson, MultipleShooting, transcribe
+
+# -- build-time errors ----------------------------------------------------------------------------
+
+
+def one_phase(**changes):
+    """The brachistochrone's arguments with some replaced, built into a Problem."""
+    phase = Phase("slide", Brachistochrone(), (Free(guess=0.5),), duration=2.0, duration_bounds=(0.5, 10.0))
+    args = dict(
+        phases=(phase,),
+        state_names=("x", "y", "v"),
+        control_names=("theta",),
+        x0=jnp.array([0.0, 10.0, 0.0]),
+        objective=lambda b: b.t_end[0],
+        parameters=(Parameter("g", 9.8, free=False),),
+    )
+    args.update(changes)
+    return Problem(**args)
+
+
+def test_unknown_phase_and_parameter_names():
+    prob = one_phase()
+    assert prob.phase_index("slide") == 0
+    with pytest.raises(ValueError, match="unknown phase 'climb'"):
+        prob.phase_index("climb")
+    with pytest.raises(ValueError, match="unknown parameter 'mu'"):
+        prob.parameter("mu")
+
+
+def test_state_count_mismatch():
+    wrong = Phase("slide", lambda t, x, u, p: x[:2], (Free(),), duration=1.0)
+    with pytest.raises(ValueError, match=r"dynamics returns shape \(2,\).*must return \(3,\)"):
+        one_phase(phases=(wrong,))
+    with pytest.raises(ValueError, match=r"x0 has shape \(2,\) but the problem has 3 states"):
+        one_phase(x0=jnp.zeros(2))
+
+
+def test_control_law_errors():
+    with pytest.raises(ValueError, match="GravityTurn has no velocity angle"):
+        one_phase(phases=(Phase("slide", Brachistochrone(), (GravityTurn(),), duration=1.0),))
+    two_laws = Phase("slide", Brachistochrone(), (Free(), Constant(0.1)), duration=1.0)
+    with pytest.raises(ValueError, match="has 2 control laws but the problem has 1 control channels"):
+        one_phase(phases=(two_laws,))
+
+
+def test_phase_errors():
+    a = Phase("slide", Brachistochrone(), (Linear(0.1, 0.2),), duration=1.0)
+    with pytest.raises(ValueError, match="phase names must be unique"):
+        one_phase(phases=(a, a))
+    with pytest.raises(ValueError, match="duration must be positive"):
+        one_phase(phases=(Phase("slide", Brachistochrone(), (Free(),), duration=-1.0),))
+    with pytest.raises(ValueError, match="must lie in duration_bounds"):
+        one_phase(phases=(Phase("s", Brachistochrone(), (Free(),), duration=20.0, duration_bounds=(1, 5)),))
+    with pytest.raises(ValueError, match="parameter names must be unique"):
+        one_phase(parameters=(Parameter("g", 1.0), Parameter("g", 2.0)))
+
+
+def test_bad_segment_counts():
+    prob = one_phase()
+    with pytest.raises(ValueError, match="segments must be positive integers"):
+        transcribe(prob, HermiteSimpson(segments=0))
+    with pytest.raises(ValueError, match="segments must be positive integers"):
+        transcribe(prob, MultipleShooting(segments=-1))
+    with pytest.raises(ValueError, match="segments has 2 entries but the problem has 1 phases"):
+        transcribe(prob, HermiteSimpson(segments=(4, 4)))
+    with pytest.raises(ValueError, match="substeps must be a positive integer"):
+        MultipleShooting(segments=4, substeps=0)
+
+
+# -- VLM-1 against shared/reference/vlm1.md ---------------------------------------------------------
+
+VLM1_PHASES = (
+    "vertical climb",
+    "pitch-over, first part",
+    "pitch-over, second part",
+    "stage-1 burn",
+    "stage-2 burn",
+    "coast",
+    "stage-3 burn",
+)
+# The reference's phase table: pitch law, yaw law per phase (C constant, L linear, G gravity turn).
+VLM1_LAWS = ("CC", "LC", "LC", "GC", "GC", "LL", "LL")
+LAW_TYPES = {"C": Constant, "L": Linear, "G": GravityTurn}
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "1", "2"])
+def test_vlm1_phases_laws_and_durations(scenario):
+    prob = vlm1_problem(scenario)
+    assert tuple(ph.name for ph in prob.phases) == VLM1_PHASES
+    for ph, laws in zip(prob.phases, VLM1_LAWS, strict=True):
+        assert tuple(type(law) for law in ph.controls) == tuple(LAW_TYPES[c] for c in laws), ph.name
+    assert [ph.duration for ph in prob.phases[:3]] == [8.0, 7.0, 10.0]
+    assert prob.phases[6].duration == 66.56
+    assert [ph.free_duration for ph in prob.phases] == [False, False, False, True, True, True, False]
+    assert math.isclose(prob.phases[0].controls[0].guess, math.pi / 2)
+    free = {par.name for par in prob.parameters if par.free}
+    assert free == {"nominal": {"kc"}, "1": {"k2", "kc"}, "2": {"k1", "k2", "kc"}}[scenario]
+
+
+def expected_sizes(scenario, points, defect_rows):
+    """Decision variables and equalities of VLM-1 counted from the reference table, by hand."""
+    n, phases = 9, 7
+    free_durations = 3  # phases 4-6
+    free_params = {"1": 2, "2": 3}[scenario]  # (k2, kc) or (k1, k2, kc)
+    # Law parameters per phase, pitch + yaw: Constant 1, Linear 2, gravity turn 0.
+    law_params = (1 + 1) + (2 + 1) + (2 + 1) + (0 + 1) + (0 + 1) + (2 + 2) + (2 + 2)
+    size = free_durations + free_params + law_params + phases * points * n
+    # Control-continuity links (Eq. 23): every phase pair for yaw (6), for pitch all but the pair of
+    # gravity turns 4-5 (5); the state links 6 x 9; the problem's equalities: the initial state (9), the
+    # fixed 90 deg pitch of phase 1 (1), the final orbit (4) and in scenario 2 the total propellant (1).
+    num_eq = defect_rows + (phases - 1) * n + 6 + 5 + 9 + 1 + 4 + (1 if scenario == "2" else 0)
+    return size, num_eq
+
+
+@pytest.mark.parametrize("scenario", ["1", "2"])
+@pytest.mark.parametrize(
+    ("transcription", "points", "defect_rows"),
+    [
+        (HermiteSimpson(segments=4), 5, 7 * 4 * 9),
+        (HermiteSimpson(segments=4, compressed=False), 9, 7 * 4 * 18),
+        (MultipleShooting(segments=4), 5, 7 * 4 * 9),
+    ],
+    ids=["hs", "hs-separated", "ms"],
+)
+def test_vlm1_nlp_sizes(scenario, transcription, points, defect_rows):
+    tp = transcribe(vlm1_problem(scenario), transcription)
+    size, num_eq = expected_sizes(scenario, points, defect_rows)
+    assert tp.layout.size == size
+    assert tp.layout.points == (points,) * 7
+    assert tp.layout.free_durations == (3, 4, 5)
+    assert tp.num_eq == num_eq
+    assert tp.num_ineq == 2  # Eq. 22: burnt <= loaded propellant at stage-1 and stage-2 burnout
+    assert tp.lower.shape == tp.upper.shape == (size,)
+
+
+@pytest.fixture(scope="module")
+def vlm1_guess_and_tight_simulation():
+    """The default guess (HS, 4 segments) unpacked, and a Dopri8 re-simulation (rtol 1e-11) of its laws."""
+    tp, z = nc.vlm1("1", "hs")
+    traj = tp.unpack(z)
+    taus = tuple(jnp.asarray(tp.method.point_taus(s)) for s in tp.layout.segments)
+    hist, ok = simulate_phases(
+        tp.problem,
+        traj.durations,
+        traj.law_params,
+        traj.p,
+        tp.problem.x0,
+        taus,
+        rtol=1e-11,
+        atol=1e-12,
+        solver=diffrax.Dopri8(),
+        max_steps=100_000,
+    )
+    return tp, traj, hist, np.asarray(ok)
+
+
+def test_vlm1_guess_reproduces_the_forward_simulation(vlm1_guess_and_tight_simulation):
+    # The guess is a Tsit5 simulation with rtol 1e-9, atol 1e-11 on scaled states; its global error over
+    # the ~470 s flight is a few hundred times the local tolerance at most, so its mesh states must agree
+    # with the Dopri8 (rtol 1e-11) re-simulation to 1e-6 in scaled units (6 m in radius, 8 mm/s, 0.03 kg).
+    tp, traj, hist, ok = vlm1_guess_and_tight_simulation
+    assert ok.all()
+    scale = np.asarray(tp.problem.state_scale)
+    worst = 0.0
+    for ph, h in zip(traj.phases, hist, strict=True):
+        np.testing.assert_allclose(np.asarray(ph.t), np.asarray(h.t), rtol=0, atol=1e-9)
+        worst = max(worst, float(np.abs((np.asarray(ph.x) - np.asarray(h.x)) / scale).max()))
+    print("VLM-1 guess vs Dopri8, max scaled state difference", worst)
+    assert worst < 1e-6
+    # The guess starts on the pad and flies out of the atmosphere by the end of the stage-2 burn.
+    np.testing.assert_allclose(np.asarray(traj.phases[0].x[0]), np.asarray(tp.problem.x0), rtol=0, atol=1e-9)
+    radius = float(tp.problem.phases[0].dynamics.earth.radius)
+    altitude = float(traj.phases[4].x[-1, 0]) - radius
+    print(f"VLM-1 guess: altitude at stage-2 burnout {altitude / 1e3:.1f} km")
+    assert altitude > 80e3
+    # The multiple-shooting transcription builds the same guess (same mesh points, same simulation).
+    tp_ms = transcribe(tp.problem, MultipleShooting(segments=nc.VLM1_SEGMENTS))
+    np.testing.assert_allclose(
+        np.asarray(tp_ms.guess()), np.asarray(nc.vlm1("1", "hs")[1]), rtol=0, atol=1e-12
+    )
+
+
+def test_vlm1_integration_agrees_with_scipy_dop853(vlm1_guess_and_tight_simulation):
+    # Phases 1-5 (lift-off to stage-2 burnout: thrust, drag through Mach 1, the gravity turn, staging)
+    # integrated by scipy's DOP853 with rtol = atol = 1e-12 on scaled states, with the control laws
+    # written out here; each phase starts from the library's state at its start, so the per-phase end
+    # states compare two integrators only. Both are tight (1e-11 and 1e-12 local tolerances), so their
+    # ends agree to ~1e-9 scaled; 1e-8 (6 cm, 8e-5 m/s) is the bound.
+    tp, traj, hist, _ = vlm1_guess_and_tight_simulation
+    prob = tp.problem
+    scale = np.asarray(prob.state_scale)
+    p = {k: jnp.asarray(v) for k, v in traj.p.items()}
+    rhs = jax.jit(lambda dyn, t, x, u, p: dyn(t, x, u, p))
+    angle = jax.jit(lambda law, t, x, p: law.angle(t, x, p))
+    worst = 0.0
+    for i in range(5):
+        ph, h = prob.phases[i], hist[i]
+        t_start, duration = float(h.t[0]), float(traj.durations[i])
+        params = [np.asarray(a) for a in traj.law_params[i]]
+
+        def f(t, y, ph=ph, params=params, t_start=t_start, duration=duration):
+            x = y * scale
+            tau = (t - t_start) / duration
+            u = []
+            for law, a in zip(ph.controls, params, strict=True):
+                if isinstance(law, Constant):
+                    u.append(a[0])
+                elif isinstance(law, Linear):
+                    u.append(a[0] + (a[1] - a[0]) * tau)
+                else:
+                    u.append(float(angle(law, t, x, p)))
+            return np.asarray(rhs(ph.dynamics, t, x, np.asarray(u), p)) / scale
+
+        y0 = np.asarray(h.x[0]) / scale
+        sol = solve_ivp(f, (t_start, t_start + duration), y0, method="DOP853", rtol=1e-12, atol=1e-12)
+        assert sol.success
+        worst = max(worst, float(np.abs(sol.y[:, -1] - np.asarray(h.x[-1]) / scale).max()))
+    print("VLM-1 phases 1-5, Dopri8 vs scipy DOP853, max scaled end-state difference", worst)
+    assert worst < 1e-8
+
+
+# -- simulate() on an optimum ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["hs", "ms"])
+def test_simulate_reproduces_the_brachistochrone_optimum(kind):
+    # The SLSQP optimum (20 segments) re-flown by simulate (Dopri8, rtol 1e-11) from its initial state
+    # under its piecewise-linear control. Hermite-Simpson's state error is O(h^4): with h = T / 20 and
+    # states of size 10, (1/20)^4 * 10 ~ 6e-4, so 1e-3 bounds the end-state error (multiple shooting,
+    # Tsit5 with 4 substeps per segment, is far more accurate). The end conditions then hold on the
+    # re-simulation to the same level.
+    tp, result = nc.brachistochrone_slsqp(kind)
+    traj = tp.unpack(jnp.asarray(result.x))
+    res = simulate(brachistochrone_problem(), traj)
+    err = float(jnp.abs(res.end_state_error).max())
+    print(f"brachistochrone {kind}: re-simulated minus transcribed end state {err:.2e}")
+    assert bool(jnp.all(res.integrated))
+    assert err < 1e-3
+    assert float(jnp.abs(res.equality).max()) < 1e-3
+    np.testing.assert_allclose(np.asarray(res.phases[0].t[-1]), float(traj.durations[0]), rtol=1e-12)
