@@ -1,0 +1,150 @@
+"""`stagejax sweep vlm1 ...`: a technology-level sweep from the command line.
+
+    stagejax sweep vlm1 --grid r2=0.12:0.15:4 --grid ms02=300,383,450 [--scenario {nominal,1,2}]
+                        [--transcription {collocation,shooting}] [--segments N] [--batch B] [--out DIR]
+                        [--warm-start {nominal,guess}] [--no-figures] [--data FILE]
+
+A grid axis is NAME=START:STOP:COUNT (evenly spaced, both ends included) or NAME=V1,V2,...; names as in
+`stagejax.sweeps.sweep` (ms0<k>, r<k>, isp<k>, thrust<k>, mp_ref<k>, mp12_scale). Exit codes as the other
+subcommands: 0 all cases converged, 1 some did not (the table still lists and flags them), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..scenarios.vlm1 import DEFAULT_SEGMENTS, SCENARIOS, TRANSCRIPTIONS
+
+
+def parse_axis(text: str) -> tuple[str, np.ndarray]:
+    """One --grid value: NAME=START:STOP:COUNT or NAME=V1,V2,...
+
+    Raises:
+        argparse.ArgumentTypeError: for a malformed axis.
+    """
+    name, sep, spec = text.partition("=")
+    name = name.strip()
+    if not sep or not name or not spec:
+        raise argparse.ArgumentTypeError(
+            f"--grid {text!r}: expected NAME=START:STOP:COUNT or NAME=V1,V2,... (e.g. r2=0.12:0.15:4)"
+        )
+    try:
+        if ":" in spec:
+            parts = spec.split(":")
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+            if count < 1:
+                raise ValueError
+            values = np.linspace(start, stop, count)
+        else:
+            values = np.array([float(v) for v in spec.split(",")])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--grid {text!r}: expected NAME=START:STOP:COUNT (COUNT >= 1) or NAME=V1,V2,... with numbers"
+        ) from None
+    if not np.all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"--grid {text!r}: values must be finite")
+    return name, values
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}")
+    return value
+
+
+def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
+    """Add the `sweep` subcommand to the `stagejax` parser's subparsers; returns the new parser."""
+    p = subparsers.add_parser(
+        "sweep", help="technology-level sweep: payload, propellant split and sensitivities over a grid"
+    )
+    p.add_argument("problem", choices=("vlm1",), help="the problem (only VLM-1 for now)")
+    p.add_argument(
+        "--grid",
+        type=parse_axis,
+        action="append",
+        required=True,
+        metavar="NAME=SPEC",
+        help="a grid axis, NAME=START:STOP:COUNT or NAME=V1,V2,...; repeat for a full factorial",
+    )
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="2", help="sizing scenario (default 2)")
+    p.add_argument("--transcription", choices=TRANSCRIPTIONS, default="collocation")
+    p.add_argument(
+        "--segments",
+        type=_positive,
+        default=DEFAULT_SEGMENTS,
+        help=f"segments per phase ({DEFAULT_SEGMENTS})",
+    )
+    p.add_argument("--batch", type=_positive, default=32, help="cases per vmapped solve (default 32)")
+    p.add_argument("--out", type=Path, default=Path("results/sweep"), help="output folder (results/sweep)")
+    p.add_argument("--warm-start", choices=("nominal", "guess"), default="nominal")
+    p.add_argument("--no-figures", action="store_true", help="write the CSV and NPZ only")
+    p.add_argument("--data", type=Path, default=None, help="vehicle data TOML (default: packaged vlm1.toml)")
+    p.set_defaults(handler=run_sweep_command)
+    return p
+
+
+def run_sweep_command(args) -> int:
+    """Handler of `stagejax sweep vlm1`: run the sweep, print a summary, return the exit code."""
+    from ..scenarios.vehicle_data import load_vehicle_data
+    from ._sweep import sweep
+
+    grid = {}
+    for name, values in args.grid:
+        if name in grid:
+            print(f"stagejax: error: --grid {name} given twice", file=sys.stderr)
+            return 2
+        grid[name] = values
+    try:
+        data = load_vehicle_data(args.data)
+    except (ValueError, OSError) as err:
+        print(f"stagejax: error: data file: {err}", file=sys.stderr)
+        return 2
+    n_cases = int(np.prod([len(v) for v in grid.values()]))
+    print(
+        f"sweeping VLM-1 scenario {args.scenario} / {args.transcription}, {args.segments} segments per phase: "
+        f"{n_cases} cases over {', '.join(grid)} in batches of {args.batch} ...",
+        flush=True,
+    )
+    try:
+        result = sweep(
+            args.scenario,
+            grid,
+            transcription=args.transcription,
+            segments=args.segments,
+            batch=args.batch,
+            out=args.out,
+            warm_start=args.warm_start,
+            data=data,
+            figures=not args.no_figures,
+        )
+    except ValueError as err:
+        print(f"stagejax: error: {err}", file=sys.stderr)
+        return 2
+    converged = np.asarray(result.converged, dtype=bool)
+    payload = np.asarray(result.table["payload_kg"], dtype=float)
+    print(
+        f"{converged.sum()}/{converged.size} cases converged; payload {np.nanmin(payload):.2f} .. "
+        f"{np.nanmax(payload):.2f} kg (nominal {result.nominal_payload_kg:.2f} kg); "
+        f"{len(result.computed_batches)} batches computed, compile {result.compile_s:.1f} s, "
+        f"solve {result.solve_s:.1f} s"
+    )
+    for path in result.files:
+        print(f"wrote {path}")
+    if not converged.all():
+        for i in np.flatnonzero(~converged):
+            point = ", ".join(f"{n}={result.values[i, j]:g}" for j, n in enumerate(result.names))
+            print(
+                f"stagejax: case {i} ({point}) did not converge: {result.table['status'][i]}", file=sys.stderr
+            )
+        return 1
+    return 0

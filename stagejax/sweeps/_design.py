@@ -1,0 +1,149 @@
+"""Differentiable vehicle design: an optax loop over the propellant load using the envelope-theorem gradient.
+
+Design variable: s = mp12_scale, the factor on the reference propellant of stages 1 and 2 together (both
+motors stretched alike; thrust and Isp unchanged, so burn times grow with s). The figure of merit is the
+payload fraction G(s) = payload*(s) / m0(s), m0 the lift-off mass (paper Eq. 18), to be maximised; each
+evaluation is a full optimization of the trajectory and payload, warm-started from the previous one.
+
+Gradient. In the "nominal" scenario the sizing factors are fixed (k1 = k2 = 1), so m0 depends on the
+optimum only through the payload: m0(s) = m_fixed + sum_{k=1,2} (1 + r_k) s mp_ref_k + payload*(s), and
+
+    dG/ds = (dP/ds m0 - P dm0/ds) / m0^2,   dm0/ds = sum_{k=1,2} (1 + r_k) mp_ref_k + dP/ds,
+
+with dP/ds from the multipliers (`_sensitivity`). Everything is exact, without differentiating through the
+solver. In scenarios 1 and 2 the optimal split k*(s) also enters m0 (r1 != r2), and dk*/ds would need the
+derivative of the optimum itself; those scenarios are therefore refused here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..nlp import ESGRA, Status
+from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
+from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
+from ..transcription import transcribe
+from ._engine import solve_case
+from ._values import SCALE_NAME, VehicleValues, find_vehicle, named_derivatives, values_for
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignResult:
+    """The outcome of `optimize_propellant_scale`.
+
+    Attributes:
+        scale: the final design variable s.
+        payload_fraction: G at the final s; payload_kg, liftoff_kg: payload* and m0 there.
+        converged: whether the last inner solve converged.
+        history: per iteration, arrays "scale", "payload_fraction", "gradient", "payload_kg", "status".
+    """
+
+    scale: float
+    payload_fraction: float
+    payload_kg: float
+    liftoff_kg: float
+    converged: bool
+    history: dict[str, np.ndarray]
+
+
+def payload_fraction_and_gradient(result, base: VehicleValues, scale: float):
+    """(G, dG/ds) of one solved case (a CaseResult without a batch axis), see the module docstring."""
+    P = float(result.payload_kg)
+    m0 = float(result.liftoff_kg)
+    dP = float(named_derivatives(base, result.dpayload, (SCALE_NAME,))[0])
+    r = np.asarray(base.r)
+    mp_ref = np.asarray(base.mp_ref)
+    dm0 = float(np.sum((1.0 + r[:2]) * mp_ref[:2])) + dP
+    return P / m0, (dP * m0 - P * dm0) / m0**2
+
+
+def optimize_propellant_scale(
+    s0: float = 1.0,
+    steps: int = 25,
+    learning_rate: float = 0.05,
+    optimizer: optax.GradientTransformation | None = None,
+    scenario: str = "nominal",
+    transcription: str = "collocation",
+    segments: int = DEFAULT_SEGMENTS,
+    data: VehicleData | None = None,
+    solver: ESGRA | None = None,
+    bounds: tuple[float, float] = (0.3, 2.0),
+) -> DesignResult:
+    """Maximise the payload fraction over the stage-1+2 propellant scale with an optax loop.
+
+    Arguments:
+        s0: initial scale (1 = the VLM-1 as built).
+        steps: optimizer steps (each one a warm-started solve).
+        learning_rate: of the default optimizer, adam with a cosine decay to 5 % over `steps`.
+        optimizer: any optax transformation minimising -G (overrides `learning_rate`).
+        scenario: only "nominal" (see the module docstring).
+        transcription, segments, data, solver: as in `sweep`.
+        bounds: s is clipped into these after every step.
+
+    Returns:
+        DesignResult with the per-iteration history.
+
+    Raises:
+        ValueError: for a scenario other than "nominal", or steps below 1.
+    """
+    if scenario != "nominal":
+        raise ValueError(
+            f"optimize_propellant_scale(scenario={scenario!r}): only 'nominal' has an exact envelope-theorem "
+            "gradient of the payload fraction (in scenarios 1 and 2 the optimal split enters the lift-off mass)."
+        )
+    if not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"optimize_propellant_scale(steps={steps!r}) must be a positive integer.")
+    data = load_vehicle_data() if data is None else data
+    solver = ESGRA() if solver is None else solver
+    tp = transcribe(vlm1_problem(scenario, data=data), vlm1_transcription(transcription, segments))
+    base = VehicleValues.of(find_vehicle(tp))
+    if optimizer is None:
+        schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)
+        optimizer = optax.adam(schedule)
+    s = jnp.asarray(float(s0))
+    state = optimizer.init(s)
+    z = tp.guess()
+    history = {k: [] for k in ("scale", "payload_fraction", "gradient", "payload_kg", "status")}
+    result = None
+    for _ in range(steps + 1):
+        values = values_for(base, (SCALE_NAME,), jnp.atleast_1d(s))
+        result = solve_case(tp, values, z, solver)
+        if bool(result.success):
+            z = result.z  # warm start the next design from this optimum; a failed one is not reused
+        G, dG = payload_fraction_and_gradient(result, base, float(s))
+        for k, v in (
+            ("scale", float(s)),
+            ("payload_fraction", G),
+            ("gradient", dG),
+            ("payload_kg", float(result.payload_kg)),
+            ("status", int(result.status)),
+        ):
+            history[k].append(v)
+        if len(history["scale"]) > steps:
+            break
+        updates, state = optimizer.update(jnp.asarray(-dG), state, s)
+        s = jnp.clip(optax.apply_updates(s, updates), *bounds)
+    return DesignResult(
+        scale=history["scale"][-1],
+        payload_fraction=history["payload_fraction"][-1],
+        payload_kg=history["payload_kg"][-1],
+        liftoff_kg=float(result.liftoff_kg),
+        converged=bool(result.status == int(Status.converged._value)),
+        history={k: np.asarray(v) for k, v in history.items()},
+    )
+
+
+def sweep_optimum(scales: np.ndarray, fraction: np.ndarray, converged: np.ndarray) -> float:
+    """The maximiser of a payload-fraction curve sampled on a sweep: a parabola through the best converged
+    point and its two neighbours (the best point itself at an end of the grid)."""
+    f = np.where(converged, fraction, -np.inf)
+    i = int(np.argmax(f))
+    if i == 0 or i == len(f) - 1 or not (converged[i - 1] and converged[i + 1]):
+        return float(scales[i])
+    x, y = scales[i - 1 : i + 2], f[i - 1 : i + 2]
+    a, b, _ = np.polyfit(x, y, 2)
+    return float(-b / (2 * a)) if a < 0 else float(scales[i])

@@ -1,0 +1,181 @@
+"""The per-case computation of a sweep and its jitted single and batched (vmapped, sharded) forms.
+
+One case: put the case's vehicle values into the transcribed problem, solve with ESGRA (throw=False),
+take the payload sensitivities from the multipliers and re-simulate the optimum with diffrax to measure
+the orbit errors independently of the mesh. The same function is jitted alone (`solve_case`) and vmapped
+over a batch (`solve_batch`); the vehicle values are array leaves, so neither retraces when they change.
+"""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .._solve import simulate
+from ..nlp import ESGRA, minimize
+from ..physics import orbit_of
+from ._sensitivity import payload_gradient
+from ._values import VehicleValues, find_vehicle, find_vehicle_data, set_vehicle_values
+
+
+class CaseResult(eqx.Module):
+    """What a sweep keeps of one case (arrays; a leading batch axis under vmap).
+
+    Fields:
+        z: the returned decision vector.
+        payload_kg: kc mc_ref at z.
+        mp_kg: (S,) loaded propellant of each stage at z.
+        liftoff_kg: lift-off mass at z (paper Eq. 18).
+        status: `Status` code of the solve; success: whether it converged.
+        cycles: gradient cycles; P, Q: constraint and optimality errors at z.
+        dpayload: d payload*/d(vehicle values), a VehicleValues [kg per unit].
+        altitude_err_m, speed_err_m_s, inclination_err_deg: re-simulated final orbit minus target.
+        integrated: whether every phase of the re-simulation integrated.
+    """
+
+    z: Array
+    payload_kg: Array
+    mp_kg: Array
+    liftoff_kg: Array
+    status: Array
+    success: Array
+    cycles: Array
+    P: Array
+    Q: Array
+    dpayload: VehicleValues
+    altitude_err_m: Array
+    speed_err_m_s: Array
+    inclination_err_deg: Array
+    integrated: Array
+
+
+def case_quantities(tp, z):
+    """(payload [kg], propellant (S,) [kg], lift-off mass [kg]) of the decision vector z (traceable)."""
+    p = tp.decode(z).p
+    vehicle = find_vehicle(tp)
+    sizing = vehicle.sizing_from(p)
+    return (
+        vehicle.payload_mass(p["kc"]),
+        vehicle.propellant_mass(sizing),
+        vehicle.liftoff_mass(sizing, p["kc"]),
+    )
+
+
+def orbit_errors(tp, z):
+    """Re-simulated (diffrax, Dopri8) final orbit minus target: altitude [m], speed [m/s], inclination [deg].
+
+    Also returns whether all phases integrated.
+    """
+    resim = simulate(tp.problem, tp.unpack(z))
+    data = find_vehicle_data(tp)
+    orbit = orbit_of(data.earth, resim.boundary.x_end[-1])
+    return (
+        orbit.altitude - data.target.altitude,
+        orbit.speed - data.target.speed(data.earth),
+        jnp.rad2deg(orbit.inclination - data.target.inclination),
+        jnp.all(resim.integrated),
+    )
+
+
+def _case(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
+    case = set_vehicle_values(tp, values)
+    sol = minimize(case.nlp, z0, solver=solver, throw=False)
+    payload, mp, liftoff = case_quantities(case, sol.x)
+    dpayload = payload_gradient(tp, values, sol.x, sol.multipliers)
+    alt, speed, inc, ok = orbit_errors(case, sol.x)
+    return CaseResult(
+        z=sol.x,
+        payload_kg=payload,
+        mp_kg=mp,
+        liftoff_kg=liftoff,
+        status=sol.code,
+        success=sol.success,
+        cycles=sol.iterations,
+        P=sol.P,
+        Q=sol.Q,
+        dpayload=dpayload,
+        altitude_err_m=alt,
+        speed_err_m_s=speed,
+        inclination_err_deg=inc,
+        integrated=ok,
+    )
+
+
+# Module-level jitted functions: their compile caches are keyed on the transcribed problem's structure
+# and the solver options, so repeated sweeps of one configuration compile once per process.
+solve_case = eqx.filter_jit(_case)
+
+
+@eqx.filter_jit
+def _solve_batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
+    return eqx.filter_vmap(_case, in_axes=(None, 0, 0, None))(tp, values, z0, solver)
+
+
+def batch_mesh() -> Mesh:
+    """A one-axis ("batch") device mesh over all JAX devices."""
+    return Mesh(np.asarray(jax.devices()), ("batch",))
+
+
+def shard_batch(tree, mesh: Mesh | None = None):
+    """Place the leading (batch) axis of every array leaf across the devices of `mesh`."""
+    mesh = batch_mesh() if mesh is None else mesh
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.tree.map(lambda a: jax.device_put(a, sharding), tree)
+
+
+def _place(values, z0, shard: bool):
+    n_dev = len(jax.devices())
+    if shard and n_dev > 1:
+        if z0.shape[0] % n_dev:
+            raise ValueError(f"a batch of {z0.shape[0]} cases cannot be split evenly over {n_dev} devices.")
+        return shard_batch((values, z0))
+    return values, z0
+
+
+def compile_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = True):
+    """Compile the vmapped case function for batches shaped (and sharded) like `values`, `z0`.
+
+    Returns:
+        (run, compile_s): `run(values, z0)` solves one batch (placing it on the devices first).
+    """
+    values, z0 = _place(values, z0, shard)
+    t = time.perf_counter()
+    compiled = _solve_batch.lower(tp, values, z0, solver).compile()
+    compile_s = time.perf_counter() - t
+
+    def run(values, z0):
+        values, z0 = _place(values, z0, shard)
+        return compiled(tp, values, z0, solver)
+
+    return run, compile_s
+
+
+def solve_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = True) -> CaseResult:
+    """Solve a batch of cases with the vmapped, jitted case function.
+
+    Arguments:
+        tp: the nominal TranscribedProblem.
+        values: VehicleValues with a leading batch axis B.
+        z0: (B, n) initial decision vectors.
+        solver: ESGRA options.
+        shard: shard the batch axis across all JAX devices (B must be a multiple of the device count).
+
+    Returns:
+        CaseResult with a leading batch axis.
+
+    Raises:
+        ValueError: when sharding and B is not a multiple of the number of devices.
+    """
+    values, z0 = _place(values, z0, shard)
+    return _solve_batch(tp, values, z0, solver)
+
+
+def stack_values(rows: list[VehicleValues]) -> VehicleValues:
+    """Stack per-case VehicleValues along a new leading axis."""
+    return jax.tree.map(lambda *a: jnp.stack(a), *rows)
