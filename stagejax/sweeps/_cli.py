@@ -111,7 +111,8 @@ def run_sweep_command(args) -> int:
         return 2
     n_cases = int(np.prod([len(v) for v in grid.values()]))
     print(
-        f"sweeping VLM-1 scenario {args.scenario} / {args.transcription}, {args.segments} segments per phase: "
+        f"sweeping VLM-1 scenario {args.scenario} / {args.transcription}, {args.segments} segments per "
+        f"phase: "
         f"{n_cases} cases over {', '.join(grid)} in batches of {args.batch} ...",
         flush=True,
     )

@@ -27,7 +27,7 @@ from ..nlp import ESGRA, Status
 from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
 from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
 from ..transcription import transcribe
-from ._engine import solve_case
+from ._engine import compile_case
 from ._values import SCALE_NAME, VehicleValues, find_vehicle, named_derivatives, values_for
 
 
@@ -92,8 +92,9 @@ def optimize_propellant_scale(
     """
     if scenario != "nominal":
         raise ValueError(
-            f"optimize_propellant_scale(scenario={scenario!r}): only 'nominal' has an exact envelope-theorem "
-            "gradient of the payload fraction (in scenarios 1 and 2 the optimal split enters the lift-off mass)."
+            f"optimize_propellant_scale(scenario={scenario!r}): only 'nominal' has an exact "
+            "envelope-theorem gradient of the payload fraction (in scenarios 1 and 2 the optimal split "
+            "enters the lift-off mass)."
         )
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"optimize_propellant_scale(steps={steps!r}) must be a positive integer.")
@@ -109,9 +110,12 @@ def optimize_propellant_scale(
     z = tp.guess()
     history = {k: [] for k in ("scale", "payload_fraction", "gradient", "payload_kg", "status")}
     result = None
+    run = None
     for _ in range(steps + 1):
         values = values_for(base, (SCALE_NAME,), jnp.atleast_1d(s))
-        result = solve_case(tp, values, z, solver)
+        if run is None:
+            run, _ = compile_case(tp, values, z, solver)
+        result = run(values, z)
         if bool(result.success):
             z = result.z  # warm start the next design from this optimum; a failed one is not reused
         G, dG = payload_fraction_and_gradient(result, base, float(s))

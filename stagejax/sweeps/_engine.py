@@ -18,7 +18,7 @@ from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._solve import simulate
-from ..nlp import ESGRA, minimize
+from ..nlp import ESGRA, Multipliers, minimize
 from ..physics import orbit_of
 from ._sensitivity import payload_gradient
 from ._values import VehicleValues, find_vehicle, find_vehicle_data, set_vehicle_values
@@ -37,6 +37,7 @@ class CaseResult(eqx.Module):
         dpayload: d payload*/d(vehicle values), a VehicleValues [kg per unit].
         altitude_err_m, speed_err_m_s, inclination_err_deg: re-simulated final orbit minus target.
         integrated: whether every phase of the re-simulation integrated.
+        multipliers: the solver's `Multipliers` at z.
     """
 
     z: Array
@@ -53,6 +54,7 @@ class CaseResult(eqx.Module):
     speed_err_m_s: Array
     inclination_err_deg: Array
     integrated: Array
+    multipliers: Multipliers
 
 
 def case_quantities(tp, z):
@@ -104,6 +106,7 @@ def _case(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
         speed_err_m_s=speed,
         inclination_err_deg=inc,
         integrated=ok,
+        multipliers=sol.multipliers,
     )
 
 
@@ -138,6 +141,49 @@ def _place(values, z0, shard: bool):
     return values, z0
 
 
+_COMPILED: dict = {}
+
+
+def _signature(*args):
+    # What the jit cache would key on: the tree structure, the array shapes/dtypes/shardings and the
+    # values of the non-array leaves (floats, strings, functions are static under eqx.filter_jit).
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    key = []
+    for leaf in leaves:
+        if eqx.is_array(leaf):
+            key.append((leaf.shape, str(leaf.dtype), str(getattr(leaf, "sharding", None))))
+        else:
+            key.append(("static", leaf))
+    return treedef, tuple(key)
+
+
+def compiled(fun, *args):
+    """(compiled `fun` for arguments like `args`, compile seconds; 0 when it was compiled before).
+
+    Ahead-of-time compilation (`lower().compile()`) separates the compile time from the run time; the
+    executables are kept per signature so that a second sweep of the same configuration compiles nothing.
+    """
+    try:
+        key = (fun, _signature(*args))
+        hash(key)
+    except TypeError:
+        key = None
+    if key is not None and key in _COMPILED:
+        return _COMPILED[key], 0.0
+    t = time.perf_counter()
+    executable = fun.lower(*args).compile()
+    seconds = time.perf_counter() - t
+    if key is not None:
+        _COMPILED[key] = executable
+    return executable, seconds
+
+
+def compile_case(tp, values: VehicleValues, z0, solver: ESGRA):
+    """(run, compile_s): `run(values, z0)` solves one case with the jitted case function."""
+    executable, seconds = compiled(solve_case, tp, values, z0, solver)
+    return (lambda values, z0: executable(tp, values, z0, solver)), seconds
+
+
 def compile_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = True):
     """Compile the vmapped case function for batches shaped (and sharded) like `values`, `z0`.
 
@@ -145,15 +191,13 @@ def compile_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = Tr
         (run, compile_s): `run(values, z0)` solves one batch (placing it on the devices first).
     """
     values, z0 = _place(values, z0, shard)
-    t = time.perf_counter()
-    compiled = _solve_batch.lower(tp, values, z0, solver).compile()
-    compile_s = time.perf_counter() - t
+    executable, seconds = compiled(_solve_batch, tp, values, z0, solver)
 
     def run(values, z0):
         values, z0 = _place(values, z0, shard)
-        return compiled(tp, values, z0, solver)
+        return executable(tp, values, z0, solver)
 
-    return run, compile_s
+    return run, seconds
 
 
 def solve_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = True) -> CaseResult:

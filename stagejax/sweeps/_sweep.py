@@ -24,11 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..nlp import ESGRA, Status
+from ..nlp import ESGRA, Multipliers, Status
 from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
 from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
 from ..transcription import transcribe
-from ._engine import CaseResult, compile_batch, solve_case, stack_values
+from ._engine import CaseResult, compile_batch, compile_case, stack_values
 from ._values import VehicleValues, find_vehicle, named_derivatives, nominal_value, parse_name, values_for
 
 _FORMAT = 1  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
@@ -185,6 +185,9 @@ def _flatten_result(r: CaseResult) -> dict[str, np.ndarray]:
         if isinstance(value, VehicleValues):
             for sub in ("ms0", "r", "isp", "thrust_vac", "mp_ref"):
                 out[f"dpayload.{sub}"] = np.asarray(getattr(value, sub))
+        elif isinstance(value, Multipliers):
+            for sub in ("eq", "ineq", "lower", "upper"):
+                out[f"multipliers.{sub}"] = np.asarray(getattr(value, sub))
         else:
             out[field.name] = np.asarray(value)
     return out
@@ -285,10 +288,9 @@ def sweep(
         stored = _load(folder / "base.npz") if folder is not None else None
         if stored is None:
             guess = tp.guess()
-            t = time.perf_counter()
-            compiled = solve_case.lower(tp, base, guess, solver).compile()
-            compile_s += time.perf_counter() - t
-            r = compiled(tp, base, guess, solver)
+            run_case, seconds = compile_case(tp, base, guess, solver)
+            compile_s += seconds
+            r = run_case(base, guess)
             stored = {
                 "z": np.asarray(r.z),
                 "payload_kg": np.asarray(r.payload_kg),

@@ -1,0 +1,83 @@
+"""Sweep throughput: cases per second of the vmapped batch solve against a loop of single jitted solves.
+
+    .venv/bin/python benchmarks/sweep_throughput.py [--sizes 1,8,32,128] [--segments 4] [--scenario 2]
+
+For each batch size B the same B cases (a random spread of r2 and ms02 around the nominal, all warm-started
+from the nominal optimum) are solved once by the vmapped, jitted batch function and once by a loop of the
+jitted single-case function; both are compiled ahead of time (compile times reported separately) and timed
+warm with `block_until_ready`. Under vmap, a batch runs as many ESGRA cycles as its slowest case, so the
+ratio reflects both the vectorisation gain and that imbalance; the cycle spread is printed too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import stagejax  # noqa: F401  (float64)
+from stagejax.nlp import ESGRA
+from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
+from stagejax.sweeps._engine import compile_batch, compile_case, stack_values
+from stagejax.sweeps._values import VehicleValues, find_vehicle, values_for
+from stagejax.transcription import transcribe
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="1,8,32,128", help="comma-separated batch sizes")
+    parser.add_argument("--segments", type=int, default=4)
+    parser.add_argument("--scenario", default="2")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    solver = ESGRA()
+    print(f"devices: {jax.devices()}; VLM-1 scenario {args.scenario}, {args.segments} segments per phase")
+
+    t = time.perf_counter()
+    tp = transcribe(vlm1_problem(args.scenario), vlm1_transcription("collocation", args.segments))
+    guess = tp.guess()
+    print(f"transcribe + guess: {time.perf_counter() - t:.1f} s")
+    base = VehicleValues.of(find_vehicle(tp))
+    run_case, compile_single = compile_case(tp, base, guess, solver)
+    print(f"compile, single case: {compile_single:.1f} s")
+    nominal = run_case(base, guess)
+    jax.block_until_ready(nominal.z)
+    z_start = nominal.z
+
+    rng = np.random.default_rng(args.seed)
+    names = ("r2", "ms02")
+    rows = []
+    print(
+        f"{'B':>5} {'compile_s':>10} {'vmap_s':>8} {'loop_s':>8} {'vmap/s':>8} {'loop/s':>8} {'ratio':>6} "
+        "cycles"
+    )
+    for size in sizes:
+        cases = np.column_stack([rng.uniform(0.126, 0.146, size), rng.uniform(343.0, 423.0, size)])
+        values = stack_values([values_for(base, names, jnp.asarray(c)) for c in cases])
+        z0 = jnp.tile(z_start, (size, 1))
+        run_batch, compile_s = compile_batch(tp, values, z0, solver)
+        t = time.perf_counter()
+        batched = run_batch(values, z0)
+        jax.block_until_ready(batched.z)
+        vmap_s = time.perf_counter() - t
+        t = time.perf_counter()
+        for c in cases:
+            jax.block_until_ready(run_case(values_for(base, names, jnp.asarray(c)), z_start).z)
+        loop_s = time.perf_counter() - t
+        cycles = np.asarray(batched.cycles)
+        rows.append((size, compile_s, vmap_s, loop_s))
+        print(
+            f"{size:>5} {compile_s:>10.1f} {vmap_s:>8.2f} {loop_s:>8.2f} {size / vmap_s:>8.2f} "
+            f"{size / loop_s:>8.2f} {loop_s / vmap_s:>6.2f} {cycles.min()}-{cycles.max()}",
+            flush=True,
+        )
+    print("ratio = (vmapped cases/s) / (loop cases/s); compile times are not in the rates.")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,326 @@
+"""Tests of stagejax.sweeps: the sweep table, resume, vmap vs loop, sensitivities vs finite differences,
+sharding over two (forced host) devices, the optax design loop against a sweep, and the CLI parsing.
+
+All solves use the VLM-1 scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
+4-segment Hermite-Simpson mesh, so that one compile of the single-case function and one of the batched
+function serve every test of this file (plus one compile in the sharding subprocess). On that coarse mesh
+the payload is not the converged-mesh value (about 284 kg instead of about 201 kg), but every check here is
+a consistency check of the sweep machinery on the same discretised problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import subprocess
+import sys
+import textwrap
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stagejax.nlp import ESGRA, Status
+from stagejax.physics.vehicle import Vehicle
+from stagejax.scenarios.vehicle_data import load_vehicle_data
+from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
+from stagejax.sweeps import columns, payload_sensitivities, set_vehicle_values, sweep
+from stagejax.sweeps._cli import add_sweep_subparser, parse_axis
+from stagejax.sweeps._engine import compile_case
+from stagejax.sweeps._sweep import full_factorial, sweep_key
+from stagejax.sweeps._values import (
+    VehicleValues,
+    find_vehicle,
+    named_derivatives,
+    nominal_value,
+    parse_name,
+    values_for,
+)
+from stagejax.transcription import transcribe
+
+SCENARIO = "2"
+SEGMENTS = 4
+BATCH = 4
+# 3 x 2 = 6 cases in two batches of 4 (the second one padded): the nominal point (r2 = 0.136,
+# ms02 = 383 kg) is on the grid.
+GRID = {"r2": [0.126, 0.136, 0.146], "ms02": [383.0, 433.0]}
+MESSAGES = set(Status._index_to_message)
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    result = sweep(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False)
+    return out, result
+
+
+@pytest.fixture(scope="module")
+def tp():
+    return transcribe(vlm1_problem(SCENARIO), vlm1_transcription("collocation", SEGMENTS))
+
+
+def _nominal_index(result):
+    hits = np.flatnonzero(np.isclose(result.values[:, 0], 0.136) & np.isclose(result.values[:, 1], 383.0))
+    assert hits.size == 1
+    return int(hits[0])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Cheap checks (no solve).
+
+
+def test_parse_names():
+    assert parse_name("ms02", 3) == ("ms0", 1)
+    assert parse_name("r1", 3) == ("r", 0)
+    assert parse_name("thrust3", 3) == ("thrust_vac", 2)
+    assert parse_name("mp12_scale", 3) == ("mp12_scale", None)
+    with pytest.raises(ValueError, match="unknown sweep parameter"):
+        parse_name("mass2", 3)
+    with pytest.raises(ValueError, match="stage 4 does not exist"):
+        parse_name("r4", 3)
+
+
+def test_values_replace_every_vehicle(tp):
+    base = VehicleValues.of(find_vehicle(tp))
+    values = values_for(base, ("r2", "ms02", "mp12_scale"), jnp.array([0.2, 500.0, 1.5]))
+    case = set_vehicle_values(tp, values)
+    vehicles = [
+        v
+        for v in jax.tree_util.tree_leaves(case, is_leaf=lambda x: isinstance(x, Vehicle))
+        if isinstance(v, Vehicle)
+    ]
+    # One per phase's dynamics (7) and one in the boundary constraints' VehicleData.
+    assert len(vehicles) == len(tp.problem.phases) + 1
+    for v in vehicles:
+        np.testing.assert_array_equal(v.r, [0.141, 0.2, 0.0])
+        np.testing.assert_array_equal(v.ms0, [0.0, 500.0, float(base.ms0[2])])
+        np.testing.assert_array_equal(v.mp_ref, np.asarray(base.mp_ref) * [1.5, 1.5, 1.0])
+    assert jax.tree_util.tree_structure(case) == jax.tree_util.tree_structure(tp)
+
+
+def test_cli_parsing():
+    name, values = parse_axis("r2=0.12:0.15:4")
+    assert name == "r2"
+    np.testing.assert_allclose(values, [0.12, 0.13, 0.14, 0.15])
+    assert parse_axis("ms02=300,383")[1].tolist() == [300.0, 383.0]
+    for bad in ("r2", "r2=", "r2=0.1:0.2", "r2=a,b", "r2=0.1:0.2:0"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_axis(bad)
+    parser = argparse.ArgumentParser()
+    add_sweep_subparser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(
+        ["sweep", "vlm1", "--grid", "r2=0.13,0.14", "--grid", "ms02=383", "--segments", "4"]
+    )
+    assert [n for n, _ in args.grid] == ["r2", "ms02"] and args.segments == 4 and args.scenario == "2"
+    assert callable(args.handler)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="unknown sweep parameter"):
+        sweep(SCENARIO, {"mass2": [1.0]}, segments=SEGMENTS)
+    with pytest.raises(ValueError, match="empty"):
+        sweep(SCENARIO, {}, segments=SEGMENTS)
+    with pytest.raises(ValueError, match="warm_start"):
+        sweep(SCENARIO, {"r2": [0.13]}, segments=SEGMENTS, warm_start="neighbour")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The sweep itself (one base solve, two batches).
+
+
+@pytest.mark.slow
+def test_sweep_table(swept):
+    out, result = swept
+    n = int(np.prod([len(v) for v in GRID.values()]))
+    csv_path = next(p for p in result.files if p.suffix == ".csv")
+    with open(csv_path) as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == columns(tuple(GRID))
+    assert rows[0][1:3] == ["r2", "ms02"] and "dpayload_dr2" in rows[0] and "dpayload_dms02" in rows[0]
+    for required in (
+        "payload_kg",
+        "mp1_kg",
+        "mp2_kg",
+        "cycles",
+        "status",
+        "converged",
+        "altitude_err_m",
+        "speed_err_m_s",
+        "inclination_err_deg",
+    ):
+        assert required in rows[0]
+    assert len(rows) == n + 1
+    status = rows[0].index("status")
+    assert all(row[status] in MESSAGES for row in rows[1:])  # every case has a status, none dropped
+    npz = np.load(next(p for p in result.files if p.suffix == ".npz"))
+    assert npz["payload_kg"].shape == (n,) and npz["z"].shape[0] == n
+    assert all(p.exists() for p in result.files) and any(p.suffix == ".png" for p in result.files)
+    # On this grid every case converges from the nominal optimum; the re-simulated orbit errors are finite
+    # (large on 4 segments: they measure the mesh, not the sweep).
+    assert result.converged.all(), result.table["status"]
+    for col in ("altitude_err_m", "speed_err_m_s", "inclination_err_deg"):
+        assert np.all(np.isfinite(result.table[col]))
+    assert np.allclose(result.table["mp1_kg"] + result.table["mp2_kg"], 24080.0, rtol=1e-9)  # Eq. 28
+
+
+@pytest.mark.slow
+def test_payload_falls_with_structure(swept):
+    _, result = swept
+    payload = result.grid("payload_kg")  # (r2, ms02)
+    assert np.all(np.diff(payload, axis=0) < 0), payload  # heavier stage-2 structure ratio
+    assert np.all(np.diff(payload, axis=1) < 0), payload  # heavier stage-2 fixed structure
+    assert np.all(result.grid("dpayload_dr2") < 0) and np.all(result.grid("dpayload_dms02") < 0)
+
+
+@pytest.mark.slow
+def test_nominal_point_reproduces_single_solve(swept):
+    _, result = swept
+    i = _nominal_index(result)
+    # The base solve is the single jitted solve from the default guess; the grid's nominal case is the
+    # vmapped solve warm-started at its optimum. Both stop at Q <= 1e-10, which moves the payload by far
+    # less than the 0.1 kg asked for.
+    assert abs(result.table["payload_kg"][i] - result.nominal_payload_kg) < 0.1
+
+
+@pytest.mark.slow
+def test_resume_recomputes_nothing(swept):
+    out, result = swept
+    log = out / "checkpoints" / result.key / "computed.log"
+    before = log.read_text().split()
+    assert sorted(before) == ["0", "1"]
+    again = sweep(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False, figures=False)
+    assert again.key == result.key
+    assert again.computed_batches == ()
+    assert log.read_text().split() == before  # no batch solved, by the log of computed batch ids
+    assert again.compile_s == 0.0  # nothing was even compiled
+    np.testing.assert_array_equal(again.table["payload_kg"], result.table["payload_kg"])
+    # Other arguments, other key: nothing is reused across configurations.
+    other = {"r2": GRID["r2"], "ms02": [383.0, 434.0]}
+    names, axes, _ = full_factorial(other)
+    assert (
+        sweep_key(
+            SCENARIO, "collocation", SEGMENTS, names, axes, BATCH, "nominal", load_vehicle_data(), ESGRA()
+        )
+        != result.key
+    )
+
+
+@pytest.mark.slow
+def test_interrupted_sweep_resumes_missing_batch(swept, tmp_path):
+    out, result = swept
+    folder = tmp_path / "checkpoints" / result.key
+    folder.mkdir(parents=True)
+    source = out / "checkpoints" / result.key
+    for name in ("base.npz", "batch_00000.npz"):
+        (folder / name).write_bytes((source / name).read_bytes())  # batch 1 "lost" in the interruption
+    (folder / "batch_00001.npz.123.tmp").write_bytes(b"half-written")
+    again = sweep(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=tmp_path, progress=False, figures=False)
+    assert again.computed_batches == (1,)
+    assert (folder / "computed.log").read_text().split() == ["1"]
+    np.testing.assert_allclose(again.table["payload_kg"], result.table["payload_kg"], rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_batch_equals_loop_of_single_solves(swept, tp):
+    out, result = swept
+    base = VehicleValues.of(find_vehicle(tp))
+    z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
+    run, _ = compile_case(tp, base, z0, ESGRA())
+    for i, row in enumerate(result.values):
+        r = run(values_for(base, result.names, jnp.asarray(row)), z0)
+        assert int(r.status) == result.status_codes[i]
+        assert int(r.cycles) == result.table["cycles"][i]
+        # Same arithmetic, batched or not: agreement to round-off, well inside the solver tolerance.
+        assert abs(float(r.payload_kg) - result.table["payload_kg"][i]) < 1e-6
+        np.testing.assert_allclose(np.asarray(r.z), result.z[i], rtol=0, atol=1e-8)
+
+
+@pytest.mark.slow
+def test_sensitivities_against_finite_differences(swept, tp):
+    out, result = swept
+    base = VehicleValues.of(find_vehicle(tp))
+    z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
+    run, _ = compile_case(tp, base, z0, ESGRA())
+    nominal = run(base, z0)
+    names = ("ms01", "ms02", "r1", "r2")
+    steps = {"ms01": 20.0, "ms02": 20.0, "r1": 0.002, "r2": 0.002}
+
+    envelope = np.asarray(named_derivatives(base, nominal.dpayload, names))
+    for j, name in enumerate(names):
+        v0, h = nominal_value(base, name), steps[name]
+        plus = run(values_for(base, (name,), jnp.array([v0 + h])), nominal.z)
+        minus = run(values_for(base, (name,), jnp.array([v0 - h])), nominal.z)
+        assert bool(plus.success) and bool(minus.success)
+        fd = (float(plus.payload_kg) - float(minus.payload_kg)) / (2 * h)
+        # Central differences: truncation O(h^2 P''') and solver noise (payload to ~1e-6 kg over a change
+        # of several kg) are both far below the 2 % asked for.
+        assert abs(envelope[j] - fd) <= 0.02 * abs(fd), (name, envelope[j], fd)
+    # The public single-solve function gives the same numbers from an OCPSolution-like record.
+    solution = types.SimpleNamespace(
+        transcribed=tp, z=nominal.z, result=types.SimpleNamespace(multipliers=nominal.multipliers)
+    )
+    sens = payload_sensitivities(solution, names)
+    np.testing.assert_allclose([sens[n] for n in names], envelope, rtol=1e-9)
+    # And the sweep's CSV column at the nominal point agrees.
+    i = _nominal_index(result)
+    np.testing.assert_allclose(result.table["dpayload_dr2"][i], sens["r2"], rtol=1e-3)
+
+
+_SHARDED = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    import jax, jax.numpy as jnp
+    import stagejax
+    from stagejax.nlp import ESGRA
+    from stagejax.scenarios.vehicle_data import load_vehicle_data
+from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
+    from stagejax.sweeps._engine import solve_batch
+    from stagejax.sweeps._values import VehicleValues
+    from stagejax.transcription import transcribe
+
+    assert len(jax.devices()) == 2, jax.devices()
+    inputs = np.load(sys.argv[1])
+    tp = transcribe(vlm1_problem("{scenario}"), vlm1_transcription("collocation", {segments}))
+    values = VehicleValues(*(jnp.asarray(inputs[k]) for k in ("ms0", "r", "isp", "thrust_vac", "mp_ref")))
+    r = solve_batch(tp, values, jnp.asarray(inputs["z0"]), ESGRA(), shard=True)
+    devices = {{d.id for d in r.z.sharding.device_set}}
+    np.savez(sys.argv[2], z=np.asarray(r.z), payload=np.asarray(r.payload_kg), status=np.asarray(r.status),
+             devices=np.asarray(sorted(devices)))
+    """
+)
+
+
+@pytest.mark.slow
+def test_sharded_batch_equals_unsharded(swept, tp, tmp_path):
+    out, result = swept
+    base = VehicleValues.of(find_vehicle(tp))
+    rows = result.values[:BATCH]
+    values = [values_for(base, result.names, jnp.asarray(row)) for row in rows]
+    z0 = np.tile(np.load(out / "checkpoints" / result.key / "base.npz")["z"], (BATCH, 1))
+    arrays = {
+        k: np.stack([np.asarray(getattr(v, k)) for v in values])
+        for k in ("ms0", "r", "isp", "thrust_vac", "mp_ref")
+    }
+    np.savez(tmp_path / "inputs.npz", z0=z0, **arrays)
+    script = tmp_path / "sharded.py"
+    script.write_text(_SHARDED.format(scenario=SCENARIO, segments=SEGMENTS))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    done = subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "inputs.npz"), str(tmp_path / "out.npz")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    sharded = np.load(tmp_path / "out.npz")
+    assert sharded["devices"].tolist() == [0, 1]  # the batch really lives on both devices
+    np.testing.assert_array_equal(sharded["status"], result.status_codes[:BATCH])
+    # The partitioned program does the same per-case arithmetic; a different reduction order inside XLA
+    # could change the last bits, so compare to round-off rather than bit for bit.
+    np.testing.assert_allclose(sharded["payload"], result.table["payload_kg"][:BATCH], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(sharded["z"], result.z[:BATCH], rtol=0, atol=1e-7)
