@@ -298,12 +298,6 @@ def static_part(tp):
     return eqx.partition(tp, eqx.is_array)[1]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="vlm1_problem bakes values derived from ms0/r/isp into Python floats (VLM1Constraints."
-    "mass_scale = lift-off mass, Phase.duration guesses = burn times), which filter_jit holds static: "
-    "rebuilding the problem for a new ms0 or isp recompiles",
-)
 @pytest.mark.parametrize("change", ["ms0", "isp"])
 def test_vlm1_rebuilt_with_new_sizing_values_keeps_its_static_part(change):
     # filter_jit reuses a compiled function when the non-array part of its arguments is equal, so this

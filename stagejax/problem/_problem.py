@@ -54,7 +54,7 @@ class Phase(eqx.Module):
     name: str = eqx.field(static=True)
     dynamics: Callable
     controls: tuple[AbstractControlLaw, ...]
-    duration: float
+    duration: Array = eqx.field(converter=lambda v: jnp.asarray(v, dtype=float))
     duration_bounds: tuple[float, float] | None = eqx.field(static=True, default=None)
 
     @property
@@ -111,7 +111,7 @@ class Problem(eqx.Module):
     parameters: tuple[Parameter, ...]
     t0: float
     state_scale: Array
-    time_scale: float
+    time_scale: Array
     control_continuity: bool = eqx.field(static=True)
 
     def __init__(
@@ -140,7 +140,7 @@ class Problem(eqx.Module):
         self.t0 = t0
         n = len(self.state_names)
         self.state_scale = jnp.ones(n) if state_scale is None else jnp.asarray(state_scale, dtype=float)
-        self.time_scale = time_scale
+        self.time_scale = jnp.asarray(time_scale, dtype=float)
         self.control_continuity = control_continuity
         self._validate()
 
@@ -174,11 +174,11 @@ class Problem(eqx.Module):
                         f"phase '{ph.name}', control '{cname}': GravityTurn has no velocity angle to "
                         f"follow; give GravityTurn(angle=fn) with fn(t, x, p) the flight-path angle."
                     )
-            if not (ph.duration > 0 and math.isfinite(ph.duration)):
+            if not (float(ph.duration) > 0 and math.isfinite(float(ph.duration))):
                 raise ValueError(f"phase '{ph.name}': duration must be positive; got {ph.duration}.")
             if ph.duration_bounds is not None:
                 lo, hi = ph.duration_bounds
-                if not (0 <= lo <= ph.duration <= hi):
+                if not (0 <= lo <= float(ph.duration) <= hi):
                     raise ValueError(
                         f"phase '{ph.name}': duration guess {ph.duration} must lie in duration_bounds "
                         f"{ph.duration_bounds} with lower >= 0."

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 
 from ..physics import air_flight_path_angle, orbit_of
 from ..physics.earth import Earth
@@ -28,6 +27,9 @@ SCENARIOS = {
     "1": "stage-2 propellant free (k2), stage 1 as built",
     "2": "k1 and k2 free with mp1 + mp2 = mp_ref1 + mp_ref2 (24 080 kg)",
 }
+# Bounds of the free phase durations [s]: wide enough for any resizing (they never become active), and
+# independent of the vehicle data so that new data values do not change the compiled problem.
+_DURATION_BOUNDS = (1.0, 2000.0)
 _FREE_SIZING = {"nominal": (), "1": ("k2",), "2": ("k1", "k2")}
 STATE_NAMES = ("R", "l", "lat", "V_R", "V_l", "V_lat", "dmp1", "dmp2", "dmp3")
 CONTROL_NAMES = ("pitch", "yaw")
@@ -70,7 +72,7 @@ class VLM1Constraints(eqx.Module):
     data: VehicleData
     x0: jnp.ndarray
     state_scale: jnp.ndarray
-    mass_scale: float
+    mass_scale: jnp.ndarray = eqx.field(converter=lambda v: jnp.asarray(v, dtype=float))
     fixed_controls: tuple[tuple[int, int, int, float], ...] = eqx.field(static=True)
     burnout: tuple[tuple[int, int], ...] = eqx.field(static=True)
     total_propellant: bool = eqx.field(static=True)
@@ -159,7 +161,7 @@ def vlm1_problem(
     free_sizing = _FREE_SIZING[scenario]
     angles = {name: math.radians(v) for name, v in guess.angles_deg}
     angle = AirPathAngle(earth)
-    burn_times = np.asarray(vehicle.burn_time(earth.g0, jnp.ones(n_stages)))
+    burn_times = vehicle.burn_time(earth.g0, jnp.ones(n_stages))
 
     def value_of(v, fallback):
         if isinstance(v, int | float):
@@ -172,7 +174,7 @@ def vlm1_problem(
 
     phases, fixed_controls = [], []
     t = 0.0
-    burned = np.zeros(n_stages)
+    burned = jnp.zeros(n_stages)
     for i, row in enumerate(data.phases):
         laws = []
         for c, (kind, start, end) in enumerate(
@@ -198,16 +200,16 @@ def vlm1_problem(
             duration, bounds = row.t_end - t, None
         elif row.burning > 0:
             # The guess burns what is left of the stage; the optimizer may stop earlier (Eq. 22).
-            duration = max(float(burn_times[row.burning - 1] - burned[row.burning - 1]), 1.0)
-            bounds = (1.0, float(4.0 * burn_times[row.burning - 1]))
+            duration = jnp.maximum(burn_times[row.burning - 1] - burned[row.burning - 1], 1.0)
+            bounds = _DURATION_BOUNDS
         else:
-            duration, bounds = guess.coast_s, (1.0, 2000.0)
+            duration, bounds = guess.coast_s, _DURATION_BOUNDS
         phases.append(
-            Phase(row.name, data.dynamics(row), tuple(laws), duration=float(duration), duration_bounds=bounds)
+            Phase(row.name, data.dynamics(row), tuple(laws), duration=duration, duration_bounds=bounds)
         )
         t += duration
         if row.burning > 0:
-            burned[row.burning - 1] += duration
+            burned = burned.at[row.burning - 1].add(duration)
 
     burnout = []
     for stage in range(n_stages):
@@ -239,7 +241,7 @@ def vlm1_problem(
         inequality=constraints.inequality,
         parameters=parameters,
         state_scale=state_scale,
-        time_scale=math.sqrt(float(earth.radius) ** 3 / float(earth.mu)),
+        time_scale=jnp.sqrt(earth.radius**3 / earth.mu),
     )
 
 
