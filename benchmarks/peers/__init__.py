@@ -1,0 +1,1 @@
+"""Peer implementations (CasADi + IPOPT, scipy SLSQP) for benchmarks/compare_peers.py."""
