@@ -50,7 +50,8 @@ class ESGRA(eqx.Module):
             f did not decrease) halves the gradient step size.
         max_restoration_steps: maximum iterations of one restoration inside a cycle.
         max_initial_restoration_steps: maximum iterations of the first restoration from the guess.
-        stall_limit: a restoration fails when P has not halved in this many consecutive iterations.
+        stall_limit: a restoration fails when P has not halved in this many consecutive iterations (in the
+            first restoration: when P has not fallen by 10 %).
         conjugate_gradient: use the conjugate-gradient direction (Fletcher-Reeves gamma = Q / Q_prev, kept
             tangent, restarted when the free set changes or it is not a descent direction).
         step_rule: "quadratic" (two quadratic interpolations of F along the direction, sgra.md) or
@@ -335,14 +336,15 @@ class _Restoration(eqx.Module):
     ok: Array
 
 
-def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, max_steps):
+def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, max_steps, stall_ratio):
     """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g.
 
     beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
     the caller stay held; a free variable that a correction would push out through its bound becomes held
     for the rest of this restoration. The Jacobian stays frozen while P falls at least by
-    `jacobian_refresh` per step. The restoration fails when P has not halved in `stall_limit` consecutive
-    iterations, when P cannot be decreased even with a fresh Jacobian, or after `max_steps` iterations.
+    `jacobian_refresh` per step. The restoration fails when P has not fallen below `stall_ratio` P in
+    `stall_limit` consecutive iterations, when P cannot be decreased even with a fresh Jacobian, or after
+    `max_steps` iterations.
     """
     P = jnp.dot(g, g)
     converged = P <= opts.eps_p
@@ -397,7 +399,7 @@ def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, max_steps)
 
         capped = decreased & (beta >= t_max)
         new_free = s.free & ~block & ~(capped & (jnp.arange(s.z.shape[0]) == j))
-        halved = decreased & (Py <= 0.5 * s.P)
+        halved = decreased & (Py <= stall_ratio * s.P)
         stall = jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1))
         failed = (~blocked & ~decreased & fresh) | (stall >= opts.stall_limit)
         new_P = jnp.where(decreased, Py, s.P)
@@ -555,12 +557,27 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     F_old = s.f + jnp.dot(gp.lam, s.g)
     max_steps = jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps)
     max_tries = jnp.where(s.initial, 1, opts.max_restorations)
+    # Inside a cycle a restoration that does not halve P is crawling and the step is better halved
+    # (sgra.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so the first
+    # restoration only stalls when P falls by less than 10 % per iteration.
+    stall_ratio = jnp.where(s.initial, 0.9, 0.5)
 
     def attempt(c):
         tries, alpha, _, _, z, g, P, steps, jevals = c
         y = move(alpha)
         rs = _restore(
-            fn, opts, lb, ub, y, fn.constraints(y), gp.jac, gp.factor, gp.free, s.initial, max_steps
+            fn,
+            opts,
+            lb,
+            ub,
+            y,
+            fn.constraints(y),
+            gp.jac,
+            gp.factor,
+            gp.free,
+            s.initial,
+            max_steps,
+            stall_ratio,
         )
         # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
         # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
