@@ -302,7 +302,8 @@ def build(
     Arguments:
         scenario: "nominal", "1" (k2 free) or "2" (k1, k2 free, mp1 + mp2 = mp_ref1 + mp_ref2).
         segments: segments per phase.
-        transcription: "collocation" (Hermite-Simpson, compressed) or "shooting" (RK4, `substeps` per segment).
+        transcription: "collocation" (Hermite-Simpson, compressed) or "shooting" (RK4, `substeps` steps
+            per segment).
         hessian: "exact" or "limited-memory".
         guess: "stagejax" (tp.guess(), unpacked) or "own" (RK4 forward simulation here).
         tol: IPOPT tol.
@@ -390,9 +391,7 @@ def build(
     own = {n: math.radians(v) for n, v in VLM1Guess().angles_deg}
     angle_guess: dict[str, float] = {}
     for i, row in enumerate(model.phases):
-        for c, (law, s, e) in enumerate(
-            [(row.pitch_law, row.pitch_start, row.pitch_end), (row.yaw_law, row.yaw_start, row.yaw_end)]
-        ):
+        for c, (s, e) in enumerate([(row.pitch_start, row.pitch_end), (row.yaw_start, row.yaw_end)]):
             params = g_in["law_params"][i][c] if g_in is not None else None
             for pos, v in ((0, s), (1, e)):
                 if isinstance(v, str) and v != "continuity" and v not in angle_guess:
@@ -709,7 +708,8 @@ def main(argv=None):
         f"n_g={out['n_g']}\n"
         f"  payload {out['payload_kg']:.3f} kg  mp1 {out['mp1_kg']:.1f} kg  mp2 {out['mp2_kg']:.1f} kg  "
         f"iterations {out['iterations']}  status {out['status']}\n"
-        f"  build {out['build_s']:.2f} s (+ guess {out['guess_s']:.1f} s)  solve median {out['solve_s']:.3f} s "
+        f"  build {out['build_s']:.2f} s (+ guess {out['guess_s']:.1f} s)  "
+        f"solve median {out['solve_s']:.3f} s "
         f"(min {out['solve_s_min']:.3f}, max {out['solve_s_max']:.3f}, {args.repeats} runs)"
     )
     if args.json:
