@@ -5,8 +5,8 @@ process, so every measurement runs in its own subprocess:
 
 * baseline: import jax and stagejax only (the floor every run pays);
 * solve: transcribe, guess, compile and run one solve (the peak is usually the XLA compilation);
-* sweep: 64 cases through `stagejax.sweep` when that entry point exists (it is being built); otherwise the
-  line says "sweep not available".
+* sweep: 64 cases (8 x 8 of stage-2 ms0, r) through `stagejax.sweep` or `stagejax.sweeps.sweep` when that
+  entry point exists (it is being built); otherwise the line says "sweep not available".
 
 Run:  python benchmarks/memory.py --scenario 1 --segments 10
 """
@@ -44,12 +44,12 @@ def _find_sweep():
     return fn if callable(fn) else None
 
 
-def child(kind: str, scenario: str, transcription: str, segments: int) -> dict:
+def child(kind: str, scenario: str, transcription: str, segments: int, cpus: int = 2) -> dict:
     """The measurement itself (runs inside the subprocess)."""
     sys.path.insert(0, HERE)
     import vlm1_solve
 
-    vlm1_solve.pin_cpus(2)
+    vlm1_solve.pin_cpus(cpus)
     import jax  # noqa: F401
 
     import stagejax  # noqa: F401
@@ -65,21 +65,26 @@ def child(kind: str, scenario: str, transcription: str, segments: int) -> dict:
         if sweep is None:
             out["available"] = False
         else:
-            # Hook: 64 technology levels (8 x 8 of stage-2 ms0 and r). Adapt the call to stagejax.sweep's
-            # final signature; a TypeError is reported, not hidden.
+            # 64 technology levels: 8 x 8 of stage-2 ms0 and r, through stagejax.sweeps.sweep's
+            # signature of today (scenario, grid, transcription, segments, batch, out, ...). A change of
+            # that signature is reported as an error, not hidden.
             import numpy as np
 
-            from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
-
-            ms0, r = np.meshgrid(np.linspace(300.0, 460.0, 8), np.linspace(0.11, 0.16, 8))
             out["available"] = True
+            grid = {"ms02": np.linspace(300.0, 460.0, 8), "r2": np.linspace(0.11, 0.16, 8)}
             try:
-                sweep(
-                    vlm1_problem(scenario),
-                    vlm1_transcription(transcription, segments),
-                    ms0=ms0.ravel(),
-                    r=r.ravel(),
+                result = sweep(
+                    scenario,
+                    grid,
+                    transcription=transcription,
+                    segments=segments,
+                    batch=32,
+                    out=None,
+                    progress=False,
+                    figures=False,
                 )
+                out["cases"] = 64
+                out["result"] = type(result).__name__
             except TypeError as err:
                 out["error"] = f"stagejax.sweep signature differs from the hook: {err}"
     out["peak_mib"] = _peak_mib()
