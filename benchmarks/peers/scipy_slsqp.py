@@ -4,7 +4,8 @@ The objective, its gradient (jax.grad), the equalities and their structured Jaco
 inequalities and their Jacobian (tp.ineq_jac) are each compiled ahead of time (`eqx.filter_jit(...)
 .lower(tp, z0).compile()`); scipy calls them from Python with NumPy arrays. stagejax writes inequalities
 as d(z) <= 0, scipy as fun(z) >= 0: the sign is flipped here. Bounds are tp.lower / tp.upper (with inf).
-The SLSQP subproblem is dense, O(n^3) per iteration in the number of variables.
+The SLSQP subproblem is dense, O(n^3) per iteration in the number of variables. The record splits the
+solve time into the time spent in the JAX callbacks and the rest (SLSQP itself).
 
 Run:  python benchmarks/peers/scipy_slsqp.py --scenario 1 --segments 10
 """
@@ -42,8 +43,14 @@ def solve(tp, z0, compiled, maxiter: int = 1000, ftol: float = 1e-12):
     """One SLSQP solve from z0; returns the scipy OptimizeResult and the wall time."""
     import scipy.optimize as so
 
+    spent = {"callbacks_s": 0.0, "calls": 0}
+
     def call(name, z, sign=1.0):
-        return sign * np.asarray(compiled[name](tp, np.asarray(z, dtype=np.float64)), dtype=np.float64)
+        t = time.perf_counter()
+        out = sign * np.asarray(compiled[name](tp, np.asarray(z, dtype=np.float64)), dtype=np.float64)
+        spent["callbacks_s"] += time.perf_counter() - t
+        spent["calls"] += 1
+        return out
 
     constraints = [
         {"type": "eq", "fun": lambda z: call("eq", z), "jac": lambda z: call("eq_jac", z)},
@@ -68,6 +75,7 @@ def solve(tp, z0, compiled, maxiter: int = 1000, ftol: float = 1e-12):
         constraints=constraints,
         options={"maxiter": maxiter, "ftol": ftol},
     )
+    res.callbacks_s, res.calls = spent["callbacks_s"], spent["calls"]
     return res, time.perf_counter() - t
 
 
@@ -98,6 +106,8 @@ def run(scenario="1", transcription="collocation", segments=10, repeats=1, maxit
         "iterations": int(res.nit),
         "function_evaluations": int(res.nfev),
         "jacobian_evaluations": int(res.njev),
+        "callbacks_s": float(res.callbacks_s),
+        "callback_calls": int(res.calls),
         "status": f"{res.status}: {res.message}",
         "success": bool(res.success),
         "violation": float(max(np.max(np.abs(eq), initial=0.0), np.max(ineq, initial=0.0))),
@@ -126,7 +136,8 @@ def main(argv=None):
         f"n={out['n_variables']}\n  payload {out['payload_kg']:.3f} kg  mp2 {out['mp2_kg']:.1f} kg  "
         f"iterations {out['iterations']}  violation {out['violation']:.1e}  status {out['status']}\n"
         f"  compile {out['compile_s']:.1f} s  solve median {out['solve_s']:.2f} s "
-        f"(min {out['solve_s_min']:.2f}, max {out['solve_s_max']:.2f}, {args.repeats} runs)"
+        f"(min {out['solve_s_min']:.2f}, max {out['solve_s_max']:.2f}, {args.repeats} runs); of the last "
+        f"run, {out['callbacks_s']:.2f} s in {out['callback_calls']} calls of the JAX functions"
     )
     if args.json:
         with open(args.json, "w") as f:
