@@ -8,6 +8,7 @@ otherwise to the digits the book prints (HS71), which is why the relative tolera
 """
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 
@@ -436,6 +437,29 @@ def problem(name: str) -> Problem:
     raise ValueError(f"unknown problem {name!r}; known: {[p.name for p in PROBLEMS]}")
 
 
+@functools.cache
+def _scipy_functions(p: Problem):
+    """Jitted numpy-facing objective, gradient and constraints of `p` (cached: jit compiles once)."""
+
+    def numpy_fn(f):
+        jf = jax.jit(f)
+        return lambda x: np.asarray(jf(jnp.asarray(x)), dtype=float)
+
+    def minus_ineq(x):
+        return -p.ineq(x)
+
+    constraints = []
+    if p.eq is not None:
+        constraints.append({"type": "eq", "fun": numpy_fn(p.eq), "jac": numpy_fn(jax.jacfwd(p.eq))})
+    if p.ineq is not None:
+        # scipy's convention is fun(x) >= 0.
+        constraints.append(
+            {"type": "ineq", "fun": numpy_fn(minus_ineq), "jac": numpy_fn(jax.jacfwd(minus_ineq))}
+        )
+    f = numpy_fn(p.objective)
+    return (lambda x: float(f(x))), numpy_fn(jax.grad(p.objective)), constraints
+
+
 def slsqp(p: Problem, tol: float = 1e-12, maxiter: int = 500):
     """Solve `p` with scipy's SLSQP from the same start, with jitted jax gradients and Jacobians.
 
@@ -446,33 +470,16 @@ def slsqp(p: Problem, tol: float = 1e-12, maxiter: int = 500):
 
     x0, lower, upper = p.nlp_arrays()
     n = x0.shape[0]
-
-    def numpy_fn(f):
-        jf = jax.jit(f)
-        return lambda x: np.asarray(jf(jnp.asarray(x)), dtype=float)
-
-    constraints = []
-    if p.eq is not None:
-        constraints.append({"type": "eq", "fun": numpy_fn(p.eq), "jac": numpy_fn(jax.jacfwd(p.eq))})
-    if p.ineq is not None:
-        # scipy's convention is fun(x) >= 0.
-        constraints.append(
-            {
-                "type": "ineq",
-                "fun": numpy_fn(lambda x: -p.ineq(x)),
-                "jac": numpy_fn(jax.jacfwd(lambda x: -p.ineq(x))),
-            }
-        )
+    objective, gradient, constraints = _scipy_functions(p)
     bounds = None
     if lower is not None or upper is not None:
         lo = np.full(n, -np.inf) if lower is None else np.asarray(lower)
         hi = np.full(n, np.inf) if upper is None else np.asarray(upper)
         bounds = Bounds(lo, hi)
-    f = numpy_fn(p.objective)
     return minimize(
-        lambda x: float(f(x)),
+        objective,
         np.asarray(x0),
-        jac=numpy_fn(jax.grad(p.objective)),
+        jac=gradient,
         method="SLSQP",
         bounds=bounds,
         constraints=constraints,
