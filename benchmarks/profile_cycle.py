@@ -62,7 +62,7 @@ def kernels(tp, z, repeats):
         bottom = jnp.concatenate([tp.ineq_jac(z), jnp.eye(mi)], axis=1)
         return jnp.concatenate([top, bottom], axis=0)
 
-    A = jax.jit(augmented)(tp, z)
+    A = eqx.filter_jit(augmented)(tp, z)
     gram = A @ A.T
     d = 1.0 / jnp.sqrt(jnp.diagonal(gram))
     scaled = d[:, None] * gram * d[None, :] + 1e-14 * jnp.eye(gram.shape[0])
