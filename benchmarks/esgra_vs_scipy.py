@@ -143,7 +143,7 @@ def main():
         )
 
     if args.large:
-        _large(args.large, ESGRA(eps_q=1e-10, max_cycles=300, conjugate_gradient=not args.plain))
+        _large(args.large, ESGRA(eps_q=1e-10, max_cycles=30, conjugate_gradient=not args.plain))
 
 
 if __name__ == "__main__":

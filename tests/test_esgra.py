@@ -333,3 +333,10 @@ def test_vmap_over_perturbed_problems_equals_loop():
         for m, bad in zip(messages, np.asarray(infeasible), strict=True)
     )
     assert np.all(np.isfinite(np.asarray(sols.x)))
+
+
+def test_throw_inside_jit_raises_with_the_status_message():
+    nlp, x0 = INFEASIBLE["x^2 + 1 = 0"]
+    solve = jax.jit(lambda x0: minimize(nlp, x0, SOLVER, throw=True).objective)
+    with pytest.raises(Exception, match="restoration failed"):
+        jax.block_until_ready(solve(x0))

@@ -781,5 +781,6 @@ def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> S
                 raise ValueError("NLP.lower must not exceed NLP.upper: the bounds are empty.")
     sol = _solve(nlp, x0, solver, n, me, mi)
     if throw:
-        sol = eqx.tree_at(lambda s: s.x, sol, sol.status.error_if(sol.x, ~sol.success))
+        # Thread the check through every output, so that it runs whichever field a jitted caller uses.
+        sol = sol.status.error_if(sol, ~sol.success)
     return sol
