@@ -46,8 +46,8 @@ class ESGRA(eqx.Module):
             allowed violation and stalls; 1e-20 does not).
         eps_q: optimality tolerance on Q.
         max_cycles: maximum number of gradient cycles.
-        max_restorations: maximum number of trial steps per cycle; each failed trial (restoration failed or
-            f did not decrease) halves the gradient step size.
+        max_restorations: maximum number of trial steps per cycle; each failed trial (restoration failed, or
+            F = f + lambda^T c with this cycle's lambda did not decrease) halves the gradient step size.
         max_restoration_steps: maximum iterations of one restoration inside a cycle.
         max_initial_restoration_steps: maximum iterations of the first restoration from the guess.
         stall_limit: a restoration fails when P has not halved in this many consecutive iterations (in the
@@ -55,13 +55,14 @@ class ESGRA(eqx.Module):
         conjugate_gradient: use the conjugate-gradient direction (Fletcher-Reeves gamma = Q / Q_prev, kept
             tangent, restarted when the free set changes or it is not a descent direction).
         step_rule: "quadratic" (two quadratic interpolations of F along the direction, sgra.md) or
-            "backtracking" (the trial step only, halved until restoration succeeds with a lower f).
+            "backtracking" (the trial step itself, halved until restoration succeeds with a lower F).
         ridge: ridge added to the unit-diagonal (Jacobi-scaled) matrix A_F A_F^T before its Cholesky
             factorisation; it regularises rank deficiency (rows whose free variables are all held).
         first_step_fraction: the first trial step is the one whose first-order decrease of f is this
             fraction of |f|; later trial steps are twice the last accepted step.
-        jacobian_refresh: within a restoration the Jacobian is frozen and re-evaluated only when a step
-            reduces P by less than this factor (or the free set changes).
+        jacobian_refresh: within a restoration the Jacobian (and its factorisation) is frozen and
+            re-evaluated only when a step leaves P above this fraction of its previous value (0.25: P fell by
+            less than 4x), or when the free set changes.
         verbose: print one line per cycle with `jax.debug.print`.
 
     Raises:
