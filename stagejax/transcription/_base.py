@@ -394,7 +394,7 @@ class TranscribedProblem(eqx.Module):
             phases.append(PhaseTrajectory(ph.name, ts, d.states[i], us))
         return Trajectory(tuple(phases), d.durations, d.p, d.law_params)
 
-    def guess(self, passes: int = 3) -> Array:
+    def guess(self, passes: int = 6) -> Array:
         """Initial guess: a forward simulation of the control laws' guessed parameters (diffrax).
 
         Before the final simulation, `passes` fixed-point passes make the guessed controls continuous
