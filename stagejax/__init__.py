@@ -4,7 +4,15 @@ Importing stagejax enables float64 in JAX: the NLPs it solves are ill-conditione
 (cond(A A^T) ~ 1e10) that single precision cannot converge them.
 """
 
-import jax as _jax
+import os as _os
+
+# ESGRA factorises dense m x m matrices (m ~ 1300) many times per solve; a multi-threaded OpenBLAS
+# oversubscribes the cores on these sizes (a 1340 x 1340 Cholesky measured 1.9 s threaded against 27 ms
+# single-threaded on the 2-core development machine). The variable is read when the LAPACK kernels are
+# first used, so it takes effect here unless the user set it before importing stagejax.
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 

@@ -28,6 +28,8 @@ class PhaseHistory(eqx.Module):
 def control_values(problem: Problem, i: int, law_params, tau, t, x, p) -> Array:
     """Controls (m,) of phase i at normalised time tau, time t and state x."""
     laws = problem.phases[i].controls
+    if not laws:
+        return jnp.zeros(0)
     return jnp.stack([law.value(law_params[c], tau, t, x, p) for c, law in enumerate(laws)])
 
 
