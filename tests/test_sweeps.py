@@ -10,6 +10,16 @@ a consistency check of the sweep machinery on the same discretised problem.
 
 from __future__ import annotations
 
+import os
+
+# XLA:CPU's multi-threaded Eigen pool can wedge executing large vmapped while-loop programs (observed here:
+# the batched VLM-1 solve hung with every thread in futex_wait; jax-ml/jax #24219-like). Single-threaded
+# Eigen avoids it; this only takes effect if the CPU backend is not initialised yet in this process.
+if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+    ).strip()
+
 import argparse
 import csv
 import os
@@ -308,7 +318,11 @@ def test_sharded_batch_equals_unsharded(swept, tp, tmp_path):
     np.savez(tmp_path / "inputs.npz", z0=z0, **arrays)
     script = tmp_path / "sharded.py"
     script.write_text(_SHARDED.format(scenario=SCENARIO, segments=SEGMENTS))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false",
+        JAX_PLATFORMS="cpu",
+    )
     done = subprocess.run(
         [sys.executable, str(script), str(tmp_path / "inputs.npz"), str(tmp_path / "out.npz")],
         env=env,

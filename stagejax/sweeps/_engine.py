@@ -22,6 +22,7 @@ from ..nlp import ESGRA, Multipliers, minimize
 from ..physics import orbit_of
 from ._sensitivity import payload_gradient
 from ._values import VehicleValues, find_vehicle, find_vehicle_data, set_vehicle_values
+from ._workarounds import sequential_batched_cholesky
 
 
 class CaseResult(eqx.Module):
@@ -117,7 +118,13 @@ solve_case = eqx.filter_jit(_case)
 
 @eqx.filter_jit
 def _solve_batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
-    return eqx.filter_vmap(_case, in_axes=(None, 0, 0, None))(tp, values, z0, solver)
+    batched = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None))
+    if jax.default_backend() == "cpu":
+        # jaxlib 0.10.2 can deadlock on batched CPU Choleskys (see _workarounds); GPUs keep cuSOLVER's
+        # batched factorisation.
+        with sequential_batched_cholesky():
+            return batched(tp, values, z0, solver)
+    return batched(tp, values, z0, solver)
 
 
 def batch_mesh() -> Mesh:
@@ -126,10 +133,28 @@ def batch_mesh() -> Mesh:
 
 
 def shard_batch(tree, mesh: Mesh | None = None):
-    """Place the leading (batch) axis of every array leaf across the devices of `mesh`."""
+    """Place the leading (batch) axis of every array leaf across the devices of `mesh`.
+
+    Every process holds the whole batch (the grid is deterministic), and each device takes its slice by
+    `make_array_from_callback`, which works alike on one host and on several (jax.distributed).
+    """
     mesh = batch_mesh() if mesh is None else mesh
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    return jax.tree.map(lambda a: jax.device_put(a, sharding), tree)
+
+    def put(a):
+        a = np.asarray(a)
+        return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+    return jax.tree.map(put, tree)
+
+
+def gather(tree):
+    """Bring a (possibly multi-host) sharded result to NumPy on every process."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.device_get(tree)
 
 
 def _place(values, z0, shard: bool):

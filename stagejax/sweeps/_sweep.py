@@ -28,7 +28,7 @@ from ..nlp import ESGRA, Multipliers, Status
 from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
 from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
 from ..transcription import transcribe
-from ._engine import CaseResult, compile_batch, compile_case, stack_values
+from ._engine import CaseResult, compile_batch, compile_case, gather, stack_values
 from ._values import VehicleValues, find_vehicle, named_derivatives, nominal_value, parse_name, values_for
 
 _FORMAT = 1  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
@@ -266,7 +266,9 @@ def sweep(
     base = VehicleValues.of(find_vehicle(tp))
     key = sweep_key(scenario, transcription, segments, names, axes, batch, warm_start, data, solver)
     folder = None if out is None else Path(out) / "checkpoints" / key
-    if folder is not None:
+    # On several hosts (jax.distributed) every process computes the same gathered results; one writes.
+    write = folder is not None and jax.process_index() == 0
+    if write:
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "arguments.json").write_text(
             json.dumps(
@@ -296,7 +298,7 @@ def sweep(
                 "payload_kg": np.asarray(r.payload_kg),
                 "status": np.asarray(r.status),
             }
-            if folder is not None:
+            if write:
                 _write_atomic(folder / "base.npz", stored)
             if not bool(stored["status"] == int(Status.converged._value)):
                 print(
@@ -340,10 +342,10 @@ def sweep(
             compile_s += seconds
         t = time.perf_counter()
         r = run(values, z0)
-        arrays = {k2: v[:k] for k2, v in _flatten_result(jax.device_get(r)).items()}
+        arrays = {k2: v[:k] for k2, v in _flatten_result(gather(r)).items()}
         solve_s += time.perf_counter() - t
         arrays["values"] = rows
-        if folder is not None:
+        if write:
             _write_atomic(folder / f"batch_{b:05d}.npz", arrays)
             with open(folder / "computed.log", "a") as log:
                 log.write(f"{b}\n")
@@ -373,7 +375,7 @@ def sweep(
         compile_s=compile_s,
         solve_s=solve_s,
     )
-    if out is not None:
+    if out is not None and jax.process_index() == 0:
         stem = Path(out) / f"sweep_{scenario}_{'_'.join(names)}"
         files += write_tables(result, stem)
         if figures:
