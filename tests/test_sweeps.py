@@ -10,16 +10,6 @@ a consistency check of the sweep machinery on the same discretised problem.
 
 from __future__ import annotations
 
-import os
-
-# XLA:CPU's multi-threaded Eigen pool can wedge executing large vmapped while-loop programs (observed here:
-# the batched VLM-1 solve hung with every thread in futex_wait; jax-ml/jax #24219-like). Single-threaded
-# Eigen avoids it; this only takes effect if the CPU backend is not initialised yet in this process.
-if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
-    ).strip()
-
 import argparse
 import csv
 import os
@@ -39,6 +29,7 @@ from stagejax.scenarios.vehicle_data import load_vehicle_data
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
 from stagejax.sweeps import columns, payload_sensitivities, set_vehicle_values, sweep
 from stagejax.sweeps._cli import add_sweep_subparser, parse_axis
+from stagejax.sweeps._design import optimize_propellant_scale, sweep_optimum
 from stagejax.sweeps._engine import compile_case
 from stagejax.sweeps._sweep import full_factorial, sweep_key
 from stagejax.sweeps._values import (
@@ -58,6 +49,9 @@ BATCH = 4
 # ms02 = 383 kg) is on the grid.
 GRID = {"r2": [0.126, 0.136, 0.146], "ms02": [383.0, 433.0]}
 MESSAGES = set(Status._index_to_message)
+# The optax design loop against a sweep of the same variable (payload per kg of stage-1+2 propellant).
+DESIGN_SCALES = (0.8, 0.9, 1.0, 1.1, 1.2)
+DESIGN_STEPS = 12
 
 
 @pytest.fixture(scope="module")
@@ -320,7 +314,7 @@ def test_sharded_batch_equals_unsharded(swept, tp, tmp_path):
     script.write_text(_SHARDED.format(scenario=SCENARIO, segments=SEGMENTS))
     env = dict(
         os.environ,
-        XLA_FLAGS="--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false",
+        XLA_FLAGS="--xla_force_host_platform_device_count=2",
         JAX_PLATFORMS="cpu",
     )
     done = subprocess.run(
@@ -338,3 +332,31 @@ def test_sharded_batch_equals_unsharded(swept, tp, tmp_path):
     # could change the last bits, so compare to round-off rather than bit for bit.
     np.testing.assert_allclose(sharded["payload"], result.table["payload_kg"][:BATCH], rtol=0, atol=1e-6)
     np.testing.assert_allclose(sharded["z"], result.z[:BATCH], rtol=0, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_optax_design_against_sweep(swept):
+    out, result = swept
+    z_nominal = np.load(out / "checkpoints" / result.key / "base.npz")["z"]
+    scales = np.array(DESIGN_SCALES)
+    curve = sweep(
+        SCENARIO, {"mp12_scale": scales}, segments=SEGMENTS, batch=BATCH, warm_start=z_nominal, progress=False
+    )
+    assert curve.converged.all(), curve.table["status"]
+    merit = curve.table["payload_kg"] / (scales * 24080.0)
+    s_sweep = sweep_optimum(scales, merit, curve.converged)
+    design = optimize_propellant_scale(
+        s0=1.0,
+        steps=DESIGN_STEPS,
+        learning_rate=0.05,
+        scenario=SCENARIO,
+        objective="payload_per_propellant",
+        segments=SEGMENTS,
+        z0=z_nominal,
+    )
+    assert design.converged
+    # The sweep's maximiser is a parabola through three samples 0.1 apart (error a fraction of the spacing);
+    # adam with a decaying step ends within a few hundredths of the optimum. Half the spacing covers both.
+    assert abs(design.scale - s_sweep) < 0.05, (design.scale, s_sweep, merit, design.history)
+    # And the design is at least as good as every sampled point, up to the curvature over that distance.
+    assert design.merit >= merit.max() * (1 - 1e-3)

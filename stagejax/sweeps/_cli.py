@@ -12,7 +12,6 @@ subcommands: 0 all cases converged, 1 some did not (the table still lists and fl
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -94,18 +93,8 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def _single_threaded_eigen_on_cpu() -> None:
-    # XLA:CPU's multi-threaded Eigen pool can wedge while executing the large vmapped while-loop program of
-    # a batch (observed on 2 cores: every thread parked in futex_wait, no progress). Only effective before
-    # the CPU backend starts, which is the case in a fresh `stagejax` process; an explicit setting wins.
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_multi_thread_eigen" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false").strip()
-
-
 def run_sweep_command(args) -> int:
     """Handler of `stagejax sweep vlm1`: run the sweep, print a summary, return the exit code."""
-    _single_threaded_eigen_on_cpu()
     from ..scenarios.vehicle_data import load_vehicle_data
     from ._sweep import sweep
 

@@ -1,18 +1,20 @@
 """Differentiable vehicle design: an optax loop over the propellant load using the envelope-theorem gradient.
 
 Design variable: s = mp12_scale, the factor on the reference propellant of stages 1 and 2 together (both
-motors stretched alike; thrust and Isp unchanged, so burn times grow with s). The figure of merit is the
-payload fraction G(s) = payload*(s) / m0(s), m0 the lift-off mass (paper Eq. 18), to be maximised; each
-evaluation is a full optimization of the trajectory and payload, warm-started from the previous one.
+motors stretched alike; thrust and Isp unchanged, so burn times grow with s). Each evaluation is a full
+optimization (trajectory, payload and, in scenarios 1 and 2, the staging split), warm-started from the
+previous one. Two figures of merit G(s), to be maximised, whose gradients are exact from dP/ds alone (dP/ds
+from the multipliers, `_sensitivity`; no differentiation through the solver):
 
-Gradient. In the "nominal" scenario the sizing factors are fixed (k1 = k2 = 1), so m0 depends on the
-optimum only through the payload: m0(s) = m_fixed + sum_{k=1,2} (1 + r_k) s mp_ref_k + payload*(s), and
-
-    dG/ds = (dP/ds m0 - P dm0/ds) / m0^2,   dm0/ds = sum_{k=1,2} (1 + r_k) mp_ref_k + dP/ds,
-
-with dP/ds from the multipliers (`_sensitivity`). Everything is exact, without differentiating through the
-solver. In scenarios 1 and 2 the optimal split k*(s) also enters m0 (r1 != r2), and dk*/ds would need the
-derivative of the optimum itself; those scenarios are therefore refused here.
+- "payload_fraction", payload*(s) / m0(s), m0 the lift-off mass (paper Eq. 18), scenario "nominal" only:
+  there the sizing factors are fixed (k1 = k2 = 1), so m0 depends on the optimum only through the payload,
+  m0(s) = m_fixed + sum_{k=1,2} (1 + r_k) s mp_ref_k + P(s), and
+  dG/ds = (dP/ds m0 - P dm0/ds) / m0^2 with dm0/ds = sum_{k=1,2} (1 + r_k) mp_ref_k + dP/ds.
+  (In scenarios 1 and 2 the optimal split k*(s) also enters m0, since r1 != r2, and dk*/ds would need the
+  derivative of the optimum itself.)
+- "payload_per_propellant", payload*(s) / (s (mp_ref1 + mp_ref2)), any scenario (mp1 + mp2 = s (mp_ref1 +
+  mp_ref2) in scenario 2 by Eq. 28, and in the nominal scenario by definition): the payload bought per kg of
+  solid propellant, dG/ds = (dP/ds s - P) / (s^2 (mp_ref1 + mp_ref2)).
 """
 
 from __future__ import annotations
@@ -37,26 +39,32 @@ class DesignResult:
 
     Attributes:
         scale: the final design variable s.
-        payload_fraction: G at the final s; payload_kg, liftoff_kg: payload* and m0 there.
+        merit: G at the final s; payload_kg, liftoff_kg: payload* and m0 there.
         converged: whether the last inner solve converged.
-        history: per iteration, arrays "scale", "payload_fraction", "gradient", "payload_kg", "status".
+        history: per iteration, arrays "scale", "merit", "gradient", "payload_kg", "status".
     """
 
     scale: float
-    payload_fraction: float
+    merit: float
     payload_kg: float
     liftoff_kg: float
     converged: bool
     history: dict[str, np.ndarray]
 
 
-def payload_fraction_and_gradient(result, base: VehicleValues, scale: float):
+OBJECTIVES = ("payload_fraction", "payload_per_propellant")
+
+
+def merit_and_gradient(result, base: VehicleValues, scale: float, objective: str = "payload_fraction"):
     """(G, dG/ds) of one solved case (a CaseResult without a batch axis), see the module docstring."""
     P = float(result.payload_kg)
-    m0 = float(result.liftoff_kg)
     dP = float(named_derivatives(base, result.dpayload, (SCALE_NAME,))[0])
-    r = np.asarray(base.r)
     mp_ref = np.asarray(base.mp_ref)
+    if objective == "payload_per_propellant":
+        M = float(mp_ref[0] + mp_ref[1])
+        return P / (scale * M), (dP * scale - P) / (scale**2 * M)
+    m0 = float(result.liftoff_kg)
+    r = np.asarray(base.r)
     dm0 = float(np.sum((1.0 + r[:2]) * mp_ref[:2])) + dP
     return P / m0, (dP * m0 - P * dm0) / m0**2
 
@@ -67,34 +75,41 @@ def optimize_propellant_scale(
     learning_rate: float = 0.05,
     optimizer: optax.GradientTransformation | None = None,
     scenario: str = "nominal",
+    objective: str = "payload_fraction",
     transcription: str = "collocation",
     segments: int = DEFAULT_SEGMENTS,
     data: VehicleData | None = None,
     solver: ESGRA | None = None,
     bounds: tuple[float, float] = (0.3, 2.0),
+    z0=None,
 ) -> DesignResult:
-    """Maximise the payload fraction over the stage-1+2 propellant scale with an optax loop.
+    """Maximise a figure of merit over the stage-1+2 propellant scale with an optax loop.
 
     Arguments:
         s0: initial scale (1 = the VLM-1 as built).
         steps: optimizer steps (each one a warm-started solve).
         learning_rate: of the default optimizer, adam with a cosine decay to 5 % over `steps`.
         optimizer: any optax transformation minimising -G (overrides `learning_rate`).
-        scenario: only "nominal" (see the module docstring).
+        scenario: "nominal", "1" or "2" ("payload_fraction" needs "nominal").
+        objective: "payload_fraction" or "payload_per_propellant" (see the module docstring).
         transcription, segments, data, solver: as in `sweep`.
         bounds: s is clipped into these after every step.
+        z0: decision vector to start the first solve from (default the problem's guess).
 
     Returns:
         DesignResult with the per-iteration history.
 
     Raises:
-        ValueError: for a scenario other than "nominal", or steps below 1.
+        ValueError: for an unknown objective, "payload_fraction" outside the nominal scenario, or steps
+            below 1.
     """
-    if scenario != "nominal":
+    if objective not in OBJECTIVES:
+        raise ValueError(f"optimize_propellant_scale(objective={objective!r}): use one of {OBJECTIVES}.")
+    if objective == "payload_fraction" and scenario != "nominal":
         raise ValueError(
             f"optimize_propellant_scale(scenario={scenario!r}): only 'nominal' has an exact "
             "envelope-theorem gradient of the payload fraction (in scenarios 1 and 2 the optimal split "
-            "enters the lift-off mass)."
+            "enters the lift-off mass); use objective='payload_per_propellant' there."
         )
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"optimize_propellant_scale(steps={steps!r}) must be a positive integer.")
@@ -107,8 +122,8 @@ def optimize_propellant_scale(
         optimizer = optax.adam(schedule)
     s = jnp.asarray(float(s0))
     state = optimizer.init(s)
-    z = tp.guess()
-    history = {k: [] for k in ("scale", "payload_fraction", "gradient", "payload_kg", "status")}
+    z = tp.guess() if z0 is None else jnp.asarray(z0, dtype=float)
+    history = {k: [] for k in ("scale", "merit", "gradient", "payload_kg", "status")}
     result = None
     run = None
     for _ in range(steps + 1):
@@ -118,10 +133,10 @@ def optimize_propellant_scale(
         result = run(values, z)
         if bool(result.success):
             z = result.z  # warm start the next design from this optimum; a failed one is not reused
-        G, dG = payload_fraction_and_gradient(result, base, float(s))
+        G, dG = merit_and_gradient(result, base, float(s), objective)
         for k, v in (
             ("scale", float(s)),
-            ("payload_fraction", G),
+            ("merit", G),
             ("gradient", dG),
             ("payload_kg", float(result.payload_kg)),
             ("status", int(result.status)),
@@ -133,7 +148,7 @@ def optimize_propellant_scale(
         s = jnp.clip(optax.apply_updates(s, updates), *bounds)
     return DesignResult(
         scale=history["scale"][-1],
-        payload_fraction=history["payload_fraction"][-1],
+        merit=history["merit"][-1],
         payload_kg=history["payload_kg"][-1],
         liftoff_kg=float(result.liftoff_kg),
         converged=bool(result.status == int(Status.converged._value)),
@@ -142,7 +157,7 @@ def optimize_propellant_scale(
 
 
 def sweep_optimum(scales: np.ndarray, fraction: np.ndarray, converged: np.ndarray) -> float:
-    """The maximiser of a payload-fraction curve sampled on a sweep: a parabola through the best converged
+    """The maximiser of a figure-of-merit curve sampled on a sweep: a parabola through the best converged
     point and its two neighbours (the best point itself at an end of the grid)."""
     f = np.where(converged, fraction, -np.inf)
     i = int(np.argmax(f))
