@@ -96,8 +96,9 @@ def test_values_replace_every_vehicle(tp):
         for v in jax.tree_util.tree_leaves(case, is_leaf=lambda x: isinstance(x, Vehicle))
         if isinstance(v, Vehicle)
     ]
-    # One per phase's dynamics (7) and one in the boundary constraints' VehicleData.
-    assert len(vehicles) == len(tp.problem.phases) + 1
+    # One per phase's dynamics (7), and one in the VehicleData of each bound boundary-constraint method
+    # (problem.equality and problem.inequality both carry the VLM1Constraints module).
+    assert len(vehicles) == len(tp.problem.phases) + 2
     for v in vehicles:
         np.testing.assert_array_equal(v.r, [0.141, 0.2, 0.0])
         np.testing.assert_array_equal(v.ms0, [0.0, 500.0, float(base.ms0[2])])
@@ -280,8 +281,7 @@ _SHARDED = textwrap.dedent(
     import jax, jax.numpy as jnp
     import stagejax
     from stagejax.nlp import ESGRA
-    from stagejax.scenarios.vehicle_data import load_vehicle_data
-from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
+    from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
     from stagejax.sweeps._engine import solve_batch
     from stagejax.sweeps._values import VehicleValues
     from stagejax.transcription import transcribe
