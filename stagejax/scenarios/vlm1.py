@@ -114,7 +114,7 @@ def solve_vlm1(
         transcription: "collocation" or "shooting".
         segments: segments per phase.
         data: vehicle data (default: the packaged file).
-        solver: an ESGRA instance (default settings when None).
+        solver: an ESGRA instance (default `vlm1_solver()`).
         free_attitude: free piecewise-linear pitch and yaw in the exo-atmospheric phases.
 
     Returns:
@@ -123,4 +123,19 @@ def solve_vlm1(
     from .._solve import solve
 
     problem = vlm1_problem(scenario, data=data, free_attitude=free_attitude)
+    solver = vlm1_solver() if solver is None else solver
     return solve(problem, vlm1_transcription(transcription, segments), solver)
+
+
+def vlm1_solver():
+    """ESGRA as used for the VLM-1 runs: the default options except eps_q = 1e-8.
+
+    Q measures the optimality of the scaled problem; on VLM-1, Q = 1e-5 corresponds to about 0.001 kg of
+    payload (shared/reference/sgra.md), so 1e-8 is far below anything the tables show, while the
+    default 1e-10 lies at the round-off floor of the shooting transcription (its Jacobian comes through
+    the integrator): there the last cycles fail to decrease F and the run ends as "gradient step failed"
+    at a payload that no longer changes in the fifth digit.
+    """
+    from ..nlp import ESGRA
+
+    return ESGRA(eps_q=1e-8)
