@@ -103,6 +103,10 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="all six cases: tables, figures, results.json and results.md")
     _add_common(rep)
     rep.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results)")
+
+    from .sweeps._cli import add_sweep_subparser
+
+    add_sweep_subparser(sub)
     return parser
 
 
@@ -250,6 +254,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     try:
         args = _parser().parse_args(argv)
+        if args.command == "sweep":
+            return args.handler(args)
         return _COMMANDS[args.command](args)
     except _UsageError as err:
         print(f"stagejax: error: {err}", file=sys.stderr)
