@@ -22,6 +22,8 @@ from ._solve import simulate as simulate  # noqa: E402
 from ._solve import solve as solve  # noqa: E402
 from .nlp import ESGRA as ESGRA  # noqa: E402
 from .nlp import NLP as NLP  # noqa: E402
+from .nlp import History as History  # noqa: E402
+from .nlp import Multipliers as Multipliers  # noqa: E402
 from .nlp import Solution as Solution  # noqa: E402
 from .nlp import Status as Status  # noqa: E402
 from .nlp import minimize as minimize  # noqa: E402
@@ -32,6 +34,8 @@ from .problem import Linear as Linear  # noqa: E402
 from .problem import Parameter as Parameter  # noqa: E402
 from .problem import Phase as Phase  # noqa: E402
 from .problem import Problem as Problem  # noqa: E402
+from .sweeps import payload_sensitivities as payload_sensitivities  # noqa: E402
+from .sweeps import sweep as sweep  # noqa: E402
 from .transcription import HermiteSimpson as HermiteSimpson  # noqa: E402
 from .transcription import MultipleShooting as MultipleShooting  # noqa: E402
 from .transcription import transcribe as transcribe  # noqa: E402
