@@ -4,7 +4,7 @@ sharding over two (forced host) devices, the optax design loop against a sweep, 
 All solves use the VLM-1 scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
 4-segment Hermite-Simpson mesh, so that one compile of the single-case function and one of the batched
 function serve every test of this file (plus one compile in the sharding subprocess). On that coarse mesh
-the payload is not the converged-mesh value (about 284 kg instead of about 201 kg), but every check here is
+the payload (206.07 kg nominal) is not the converged-mesh value, but every check here is
 a consistency check of the sweep machinery on the same discretised problem.
 """
 
