@@ -1,7 +1,7 @@
 """Tests of the `stagejax` command line and of `summarize` on one small-mesh VLM-1 solve.
 
 Argument errors are checked through `main([...])` (exit code 2 and a one-line message, no traceback). One
-scenario-1 collocation solve with 4 segments per phase runs once for the module (module-scoped fixture,
+scenario-1 collocation solve with 5 segments per phase runs once for the module (module-scoped fixture,
 about a minute of compilation); the solve, calibrate and report tests reuse it: calibrate and report get it
 through a stand-in for `solve_vlm1`, so they test their plumbing, not six more solves.
 """
@@ -19,7 +19,7 @@ from stagejax.report import REQUIRED_KEYS, read_json, summarize
 from stagejax.report.json_io import ORBIT_KEYS
 from stagejax.scenarios.vehicle_data import DEFAULT_PATH, load_vehicle_data
 
-SEGMENTS = 4
+SEGMENTS = 5
 
 
 def _error_line(capsys):
@@ -68,7 +68,7 @@ def test_help_exits_0(capsys):
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """One `stagejax solve vlm1 --scenario 1 --segments 4` through main(); the OCPSolution is kept."""
+    """One `stagejax solve vlm1 --scenario 1 --segments 5` through main(); the OCPSolution is kept."""
     out = tmp_path_factory.mktemp("solve")
     solutions = []
     solve_vlm1 = cli.solve_vlm1
@@ -161,7 +161,7 @@ def test_summarize_masses_orbit_and_margins(run):
     assert s["ms3_kg"] == float(load_vehicle_data().vehicle.ms0[2])
     # The summary of the CLI run is the same record (up to the timing-independent keys).
     assert s["payload_kg"] == run["json"]["payload_kg"] and s["nlp"] == run["json"]["nlp"]
-    # With 4 Hermite-Simpson segments per phase the mesh is coarse: the re-simulated end state differed by
+    # With 4-5 Hermite-Simpson segments per phase the mesh is coarse: the re-simulated end state differed by
     # about 2.5 km and 8 m/s from the transcribed one when this test was written. The bounds are a few
     # times that; at the default 10 segments the gap is far smaller.
     resim, target = s["resim_final"], s["target"]
