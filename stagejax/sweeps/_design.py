@@ -27,7 +27,7 @@ import optax
 
 from ..nlp import ESGRA, Status
 from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
-from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_solver, vlm1_transcription
+from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
 from ..transcription import transcribe
 from ._engine import compile_case
 from ._values import SCALE_NAME, VehicleValues, find_vehicle, named_derivatives, values_for
@@ -114,7 +114,7 @@ def optimize_propellant_scale(
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"optimize_propellant_scale(steps={steps!r}) must be a positive integer.")
     data = load_vehicle_data() if data is None else data
-    solver = vlm1_solver() if solver is None else solver
+    solver = ESGRA() if solver is None else solver
     tp = transcribe(vlm1_problem(scenario, data=data), vlm1_transcription(transcription, segments))
     base = VehicleValues.of(find_vehicle(tp))
     if optimizer is None:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..nlp import ESGRA, Multipliers, Status
 from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
-from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_solver, vlm1_transcription
+from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
 from ..transcription import transcribe
 from ._engine import CaseResult, compile_batch, compile_case, gather, stack_values
 from ._values import VehicleValues, find_vehicle, named_derivatives, nominal_value, parse_name, values_for
@@ -238,7 +238,8 @@ def sweep(
         warm_start: "nominal" (solve the nominal case once from the default guess and start every case from
             its optimum), "guess" (every case from the default guess) or an (n,) decision vector.
         data: vehicle data (default the packaged vlm1.toml); the nominal point of the grid.
-        solver: ESGRA options (default `vlm1_solver()`, as for single VLM-1 solves).
+        solver: ESGRA options (default `ESGRA()`: eps_q = 1e-10, tighter than single VLM-1 solves, so that
+            batched and single solves agree to 1e-6 kg; cases that stall at the round-off floor are flagged).
         shard: shard the batch axis over all JAX devices.
         progress: print a progress line (cases done, rate, ETA) to stderr.
         figures: write the payload and propellant-split figures (2-D or 1-D grids) into `out`.
@@ -251,7 +252,7 @@ def sweep(
             batch below 1, or a warm-start vector of the wrong size.
     """
     data = load_vehicle_data() if data is None else data
-    solver = vlm1_solver() if solver is None else solver
+    solver = ESGRA() if solver is None else solver
     if not isinstance(batch, int) or batch < 1:
         raise ValueError(f"sweep(batch={batch!r}) must be a positive integer.")
     names, axes, cases = full_factorial(grid)
