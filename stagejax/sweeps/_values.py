@@ -45,16 +45,22 @@ class VehicleValues(eqx.Module):
         return cls(vehicle.ms0, vehicle.r, vehicle.isp, vehicle.thrust_vac, vehicle.mp_ref)
 
 
+def _find_first(tree, cls, message: str):
+    for leaf in jax.tree_util.tree_leaves(tree, is_leaf=lambda x: isinstance(x, cls)):
+        if isinstance(leaf, cls):
+            return leaf
+    raise ValueError(message)
+
+
 def find_vehicle(tree) -> Vehicle:
     """The first `Vehicle` inside a pytree (a Problem, a TranscribedProblem, ...).
 
     Raises:
         ValueError: if there is none.
     """
-    for leaf in jax.tree_util.tree_leaves(tree, is_leaf=lambda x: isinstance(x, Vehicle)):
-        if isinstance(leaf, Vehicle):
-            return leaf
-    raise ValueError("the problem holds no Vehicle: sweep parameters need a vehicle-based problem.")
+    return _find_first(
+        tree, Vehicle, "the problem holds no Vehicle: sweep parameters need a vehicle-based problem."
+    )
 
 
 def find_vehicle_data(tree) -> VehicleData:
@@ -63,10 +69,9 @@ def find_vehicle_data(tree) -> VehicleData:
     Raises:
         ValueError: if there is none.
     """
-    for leaf in jax.tree_util.tree_leaves(tree, is_leaf=lambda x: isinstance(x, VehicleData)):
-        if isinstance(leaf, VehicleData):
-            return leaf
-    raise ValueError("the problem holds no VehicleData (it is needed for the target orbit).")
+    return _find_first(
+        tree, VehicleData, "the problem holds no VehicleData (it is needed for the target orbit)."
+    )
 
 
 def set_vehicle_values(tree, values: VehicleValues):
