@@ -8,8 +8,9 @@ ended with `block_until_ready`. SLSQP uses the same functions with jitted jax gr
 constraints in a chain like the shooting defects, a few global parameters, two bounds, dense Jacobian
 supplied), to show the cost of a gradient cycle at that size.
 
-Run from the repository root:  .venv/bin/python benchmarks/esgra_vs_scipy.py [--plain] [--repeat N]
-[--large 1340]
+Run from the repository root:
+    .venv/bin/python benchmarks/esgra_vs_scipy.py [--direction {quasi-newton,conjugate,plain}]
+    [--repeat N] [--large 1340]
 """
 
 import argparse
@@ -98,23 +99,35 @@ def _large(n, solver):
     )
 
 
+_DIRECTIONS = {
+    "quasi-newton": {},
+    "conjugate": dict(quasi_newton=0),
+    "plain": dict(quasi_newton=0, conjugate_gradient=False),
+}
+
+
 def main():
     """Print the comparison table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--plain", action="store_true", help="ordinary gradient instead of conjugate gradient"
+        "--direction",
+        choices=("quasi-newton", "conjugate", "plain"),
+        default="quasi-newton",
+        help="search direction: ESGRA's default quasi-Newton metric, Fletcher-Reeves conjugate gradient, "
+        "or the ordinary gradient",
     )
     parser.add_argument("--repeat", type=int, default=20, help="warm ESGRA calls to average")
     parser.add_argument("--large", type=int, default=0, help="also solve a synthetic problem of this size")
     args = parser.parse_args()
-    solver = ESGRA(eps_q=1e-12, max_cycles=500, conjugate_gradient=not args.plain)
+    direction = _DIRECTIONS[args.direction]
+    solver = ESGRA(eps_q=1e-12, max_cycles=500, **direction)
     solve = eqx.filter_jit(lambda nlp, x0: minimize(nlp, x0, solver, throw=False))
 
     header = (
         f"{'problem':8s} {'kind':10s} {'f*':>14s} | {'ESGRA ok':8s} {'f':>14s} {'cyc':>4s} {'compile s':>9s} "
         f"{'warm ms':>8s} | {'SLSQP ok':8s} {'f':>14s} {'it':>4s} {'ms':>7s}"
     )
-    print(f"ESGRA {'plain gradient' if args.plain else 'conjugate gradient'}, {solver.step_rule} step rule")
+    print(f"ESGRA {args.direction} direction, {solver.step_rule} step rule")
     print(header)
     print("-" * len(header))
     for p in PROBLEMS:
@@ -143,7 +156,7 @@ def main():
         )
 
     if args.large:
-        _large(args.large, ESGRA(eps_q=1e-10, max_cycles=30, conjugate_gradient=not args.plain))
+        _large(args.large, ESGRA(eps_q=1e-10, max_cycles=30, **direction))
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ def _cartesian_rates(x, u, attached, burning, aero_on, kc):
     v_air = v - jnp.cross(jnp.array([0.0, 0.0, OMEGA]), r)
     atm = us1976(jnp.linalg.norm(r) - RE)
     mach = jnp.linalg.norm(v_air) / atm.speed_of_sound
-    ca = jnp.interp(mach, np.asarray(VEHICLE.aero.mach), np.asarray(VEHICLE.aero.ca))
+    ca = VEHICLE.aero.coefficient(mach)  # the interpolant itself is checked in test_aero.py
     drag = aero_on * 0.5 * atm.density * (v_air @ v_air) * ca * float(VEHICLE.aero.sref)
     thrust = jnp.sum(burning * np.asarray(VEHICLE.thrust_vac))
     accel = jax.grad(_potential)(r) + (thrust - drag) / mass * axis

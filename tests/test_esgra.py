@@ -15,9 +15,10 @@ from stagejax.nlp import ESGRA, NLP, Status, minimize
 # inside the 1e-6 test tolerance, yet above the round-off floor of F on these O(1-100) problems.
 SOLVER = ESGRA(eps_q=1e-12, max_cycles=200)
 
-# HS49 is left out: its minimum is degenerate ((x4 - 1)^4 + (x5 - 1)^6), where a first-order method creeps
-# (it reaches f = 6e-10 but not Q <= 1e-12 in 500 cycles); it stays in the benchmark.
-TESTED = [p.name for p in PROBLEMS if p.name != "HS49"]
+# All 25, HS49 included: its minimum is degenerate ((x4 - 1)^4 + (x5 - 1)^6); the conjugate-gradient
+# direction creeps there (f = 6e-10 but not Q <= 1e-12 in 500 cycles), the default quasi-Newton one
+# converges in 24 cycles.
+TESTED = [p.name for p in PROBLEMS]
 
 
 def _nlp(p):
@@ -213,10 +214,12 @@ def test_bad_structure_raises_value_error():
 @pytest.mark.parametrize(
     "options",
     [
-        dict(conjugate_gradient=False),
+        dict(quasi_newton=0),
+        dict(quasi_newton=0, conjugate_gradient=False),
         dict(step_rule="backtracking"),
+        dict(quasi_newton=0, step_rule="backtracking"),
     ],
-    ids=["plain-gradient", "backtracking"],
+    ids=["conjugate-gradient", "plain-gradient", "backtracking", "cg-backtracking"],
 )
 def test_other_step_options_converge(options):
     # HS71 exercises everything at once: an equality, an active inequality and an active bound.

@@ -250,6 +250,11 @@ DEFECTS = [
         r"aerodynamics\.ca: has 16 entries but aerodynamics\.mach has 17",
     ),
     ("missing sref", lambda t: _replace(t, "sref = 1.67", ""), r"aerodynamics\.sref: missing"),
+    (
+        "unknown interpolation",
+        lambda t: _replace(t, 'interpolation = "monotone-cubic"', 'interpolation = "spline"'),
+        r"aerodynamics\.interpolation: got 'spline'",
+    ),
     ("string thrust", lambda t: _replace(t, "thrust_vac = 388000.0", 'thrust_vac = "big"'), r"got 'big'"),
     (
         "unknown pitch law",

@@ -9,9 +9,10 @@ What is shared with stagejax and what is not:
   atmosphere: the density and speed of sound are CasADi *linear* interpolants of log(rho) and log(a)
   sampled from `stagejax.physics.us1976` every 50 m from -5 to 86 km and every 0.25 km from 86 to 1000 km
   (the upper grid holds every row of stagejax's own upper table, where stagejax is itself log-linear, so
-  there the interpolant is exact; below 86 km the interpolation error is about 4e-6 in rho). CA(Mach) is
-  a linear interpolant of the TOML table with the Mach number clamped to the table's ends (held constant,
-  as `jnp.interp` does).
+  there the interpolant is exact; below 86 km the interpolation error is about 4e-6 in rho). CA(Mach)
+  follows the TOML's `interpolation`: the monotone cubic (Fritsch-Carlson slopes computed here in NumPy,
+  zero end slopes, one cubic per interval selected by if_else) or the linear table (a sum of ramps),
+  both held constant beyond the table's ends.
 * Control laws: the phase table's laws with *named* angles shared between phases (psi_A one variable for
   phases 1-5, ...), and an explicit equality wherever two adjacent laws meet at different symbols (paper
   Eq. 23): theta_3 = air flight-path angle at the start of the gravity turn; the coast pitch starts at
@@ -127,6 +128,29 @@ def piecewise_linear(x, xs, ys):
     return out - previous * ca.fmax(x - float(xs[-1]), 0.0)
 
 
+def monotone_cubic(x, xs, ys):
+    """Fritsch-Carlson monotone cubic through (xs, ys), zero end slopes, held constant beyond the ends."""
+    h = np.diff(xs)
+    d = np.diff(ys) / h
+    m = np.zeros(len(xs))
+    for k in range(1, len(xs) - 1):
+        if d[k - 1] * d[k] > 0:
+            w1, w2 = 2 * h[k] + h[k - 1], h[k] + 2 * h[k - 1]
+            m[k] = (w1 + w2) / (w1 / d[k - 1] + w2 / d[k])
+    xc = ca.fmin(ca.fmax(x, float(xs[0])), float(xs[-1]))
+    out = float(ys[-1])
+    for k in reversed(range(len(xs) - 1)):
+        t = (xc - float(xs[k])) / float(h[k])
+        cubic = (
+            (1 + 2 * t) * (1 - t) ** 2 * float(ys[k])
+            + t * (1 - t) ** 2 * float(h[k] * m[k])
+            + t**2 * (3 - 2 * t) * float(ys[k + 1])
+            - t**2 * (1 - t) * float(h[k] * m[k + 1])
+        )
+        out = ca.if_else(xc < float(xs[k + 1]), cubic, out)
+    return out
+
+
 @dataclass
 class Model:
     """Numbers of the model in plain floats / NumPy, read from the VehicleData."""
@@ -145,6 +169,7 @@ class Model:
     sref: float
     mach: np.ndarray
     ca_table: np.ndarray
+    ca_interpolation: str
     x0: np.ndarray
     target_altitude: float
     target_inclination: float
@@ -175,6 +200,7 @@ class Model:
             float(a.sref),
             np.asarray(a.mach, float),
             np.asarray(a.ca, float),
+            a.interpolation,
             x0,
             float(data.target.altitude),
             float(data.target.inclination),
@@ -223,7 +249,8 @@ def make_rhs(model: Model, aero: bool, attached, burning) -> ca.Function:
         va2 = ca.sumsqr(va)
         # The tiny offset keeps the derivative of |V_A| finite on the pad (V_A = 0); CA is flat there.
         mach = ca.sqrt(va2 + 1e-12) / ca.exp(log_a)
-        cax = piecewise_linear(mach, model.mach, model.ca_table)
+        table = monotone_cubic if model.ca_interpolation == "monotone-cubic" else piecewise_linear
+        cax = table(mach, model.mach, model.ca_table)
         force = force - 0.5 * ca.exp(log_rho) * va2 * cax * model.sref
     ratio2 = (model.radius / R) ** 2
     g_scale = -model.mu / R**2

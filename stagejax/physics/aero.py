@@ -107,6 +107,48 @@ def mach_number(speed: ArrayLike, speed_of_sound: ArrayLike) -> Array:
     return jnp.asarray(speed) / speed_of_sound
 
 
+_INTERPOLATIONS = ("monotone-cubic", "linear")
+
+
+def monotone_cubic(x: ArrayLike, xp: Array, fp: Array) -> Array:
+    """Monotone piecewise-cubic Hermite interpolation, held constant beyond the ends (C1 everywhere).
+
+    The node slopes are Fritsch and Carlson's weighted harmonic mean of the adjacent secants (zero where
+    the secants change sign or one vanishes), so the interpolant passes through every table value, adds
+    no overshoot between them (it is monotone wherever the data are) and has a continuous derivative.
+    The end slopes are zero, which makes the constant extrapolation beyond the ends C1 as well.
+
+    Arguments:
+        x: where to evaluate.
+        xp: (K,) strictly increasing nodes, K >= 2.
+        fp: (K,) values at the nodes.
+
+    Returns:
+        the interpolated values, shape of `x`.
+    """
+    h = jnp.diff(xp)
+    secant = jnp.diff(fp) / h
+    w_left = 2.0 * h[1:] + h[:-1]
+    w_right = h[1:] + 2.0 * h[:-1]
+    same_sign = secant[:-1] * secant[1:] > 0
+    left = jnp.where(same_sign, secant[:-1], 1.0)
+    right = jnp.where(same_sign, secant[1:], 1.0)
+    inner = jnp.where(same_sign, (w_left + w_right) / (w_left / left + w_right / right), 0.0)
+    zero = jnp.zeros((1,), inner.dtype)
+    slope = jnp.concatenate([zero, inner, zero])
+
+    xc = jnp.clip(jnp.asarray(x, dtype=h.dtype), xp[0], xp[-1])
+    k = jnp.clip(jnp.searchsorted(xp, xc, side="right") - 1, 0, xp.shape[0] - 2)
+    t = (xc - xp[k]) / h[k]
+    one_minus = 1.0 - t
+    return (
+        (1.0 + 2.0 * t) * one_minus**2 * fp[k]
+        + t * one_minus**2 * h[k] * slope[k]
+        + t**2 * (3.0 - 2.0 * t) * fp[k + 1]
+        - t**2 * one_minus * h[k] * slope[k + 1]
+    )
+
+
 class AxialAerodynamics(eqx.Module):
     """Axial-force coefficient table CA(Mach) and reference area (paper Eq. 12, Fig. 2).
 
@@ -114,14 +156,27 @@ class AxialAerodynamics(eqx.Module):
         mach: (K,) strictly increasing Mach numbers of the table.
         ca: (K,) axial-force coefficients at those Mach numbers.
         sref: aerodynamic reference area [m^2].
+        interpolation: "monotone-cubic" (default) or "linear"; both pass through the table values and hold
+            them constant beyond the ends. The linear interpolant of vlm1.md has a kink at every Mach node,
+            so the constraints of a transcription are only piecewise smooth and the gradient phase of
+            ESGRA stalls on multiple shooting (Q jumps between two values as an integrator stage crosses a
+            node); the monotone cubic is C1 and adds no overshoot (see `monotone_cubic`).
     """
 
     mach: Array = eqx.field(converter=_as_float_array)
     ca: Array = eqx.field(converter=_as_float_array)
     sref: Array = eqx.field(converter=_as_float_array)
+    interpolation: str = eqx.field(static=True, default="monotone-cubic")
+
+    def __check_init__(self):
+        if self.interpolation not in _INTERPOLATIONS:
+            raise ValueError(
+                f"AxialAerodynamics(interpolation={self.interpolation!r}): "
+                f"use one of {list(_INTERPOLATIONS)}."
+            )
 
     def coefficient(self, mach: ArrayLike) -> Array:
-        """Axial-force coefficient by linear interpolation in the table, held constant beyond its ends.
+        """Axial-force coefficient interpolated in the table, held constant beyond its ends.
 
         Arguments:
             mach: Mach number(s).
@@ -129,7 +184,9 @@ class AxialAerodynamics(eqx.Module):
         Returns:
             CA with the shape of `mach`.
         """
-        return jnp.interp(mach, self.mach, self.ca)
+        if self.interpolation == "linear":
+            return jnp.interp(mach, self.mach, self.ca)
+        return monotone_cubic(mach, self.mach, self.ca)
 
     def axial_force(self, density: ArrayLike, air_vel: ArrayLike, speed_of_sound: ArrayLike) -> Array:
         """Magnitude of the axial aerodynamic force 0.5 rho |V_A|^2 CA(Mach) Sref, paper Eq. 12.

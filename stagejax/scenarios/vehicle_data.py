@@ -288,6 +288,7 @@ def load_vehicle_data(path: str | Path | None = None) -> VehicleData:
         mach=_mach_column(aero_table),
         ca=_number_list(aero_table, "ca", "aerodynamics"),
         sref=_number(aero_table, "sref", "aerodynamics", positive=True),
+        interpolation=_interpolation(aero_table),
     )
     if len(aero.ca) != len(aero.mach):
         raise ValueError(
@@ -394,6 +395,16 @@ def _number_list(table: Mapping[str, Any], key: str, where: str) -> np.ndarray:
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise ValueError(f"{name}[{i}]: got {value!r}; expected a finite number")
     return np.array(values, dtype=float)
+
+
+def _interpolation(table: Mapping[str, Any]) -> str:
+    value = table.get("interpolation", "monotone-cubic")
+    if value not in ("monotone-cubic", "linear"):
+        raise ValueError(
+            f'aerodynamics.interpolation: got {value!r}; expected "monotone-cubic" (C1, the default) or '
+            '"linear"'
+        )
+    return value
 
 
 def _mach_column(table: Mapping[str, Any]) -> np.ndarray:

@@ -81,7 +81,12 @@ def write_calibrated_ms3(ms3: float, note: str, path: str | Path | None = None) 
 
 
 TRANSCRIPTIONS = ("collocation", "shooting")
-DEFAULT_SEGMENTS = 10
+# 20 segments per phase: at 10, the re-simulated final orbit of scenario 2 by collocation misses the
+# target by 0.77 km and 1.6 m/s (the transonic stretch of the gravity turn is under-resolved), at 20 by
+# 19 m and 0.06 m/s; the payload changes by 0.03 kg between the two.
+DEFAULT_SEGMENTS = 20
+# Sweeps map the payload over a grid, where 10 segments (payload within 0.05 kg of 20) is four times cheaper.
+SWEEP_SEGMENTS = 10
 
 
 def vlm1_transcription(kind: str = "collocation", segments: int = DEFAULT_SEGMENTS):
@@ -128,13 +133,10 @@ def solve_vlm1(
 
 
 def vlm1_solver():
-    """ESGRA as used for the VLM-1 runs: the default options except eps_q = 1e-8.
+    """ESGRA as used for the VLM-1 runs: the default options (quasi-Newton direction) except eps_q = 1e-8.
 
     Q measures the optimality of the scaled problem; on VLM-1, Q = 1e-5 corresponds to about 0.001 kg of
-    payload (shared/reference/sgra.md), so 1e-8 is far below anything the tables show, while the
-    default 1e-10 lies at the round-off floor of the shooting transcription (its Jacobian comes through
-    the integrator): there the last cycles fail to decrease F and the run ends as "gradient step failed"
-    at a payload that no longer changes in the fifth digit.
+    payload (shared/reference/sgra.md), so 1e-8 is far below anything the tables show.
     """
     from ..nlp import ESGRA
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenarios.vlm1 import DEFAULT_SEGMENTS, SCENARIOS, TRANSCRIPTIONS
+from ..scenarios.vlm1 import SWEEP_SEGMENTS, SCENARIOS, TRANSCRIPTIONS
 
 
 def parse_axis(text: str) -> tuple[str, np.ndarray]:
@@ -81,8 +81,8 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--segments",
         type=_positive,
-        default=DEFAULT_SEGMENTS,
-        help=f"segments per phase ({DEFAULT_SEGMENTS})",
+        default=SWEEP_SEGMENTS,
+        help=f"segments per phase ({SWEEP_SEGMENTS})",
     )
     p.add_argument("--batch", type=_positive, default=32, help="cases per vmapped solve (default 32)")
     p.add_argument("--out", type=Path, default=Path("results/sweep"), help="output folder (results/sweep)")

@@ -27,7 +27,7 @@ import optax
 
 from ..nlp import ESGRA, Status
 from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
-from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
+from ..scenarios.vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_transcription
 from ..transcription import transcribe
 from ._engine import compile_case
 from ._values import SCALE_NAME, VehicleValues, find_vehicle, named_derivatives, values_for
@@ -77,7 +77,7 @@ def optimize_propellant_scale(
     scenario: str = "nominal",
     objective: str = "payload_fraction",
     transcription: str = "collocation",
-    segments: int = DEFAULT_SEGMENTS,
+    segments: int = SWEEP_SEGMENTS,
     data: VehicleData | None = None,
     solver: ESGRA | None = None,
     bounds: tuple[float, float] = (0.3, 2.0),

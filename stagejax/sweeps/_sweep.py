@@ -26,7 +26,7 @@ import numpy as np
 
 from ..nlp import ESGRA, Multipliers, Status
 from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
-from ..scenarios.vlm1 import DEFAULT_SEGMENTS, vlm1_problem, vlm1_transcription
+from ..scenarios.vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_transcription
 from ..transcription import transcribe
 from ._engine import CaseResult, compile_batch, compile_case, gather, stack_values
 from ._values import VehicleValues, find_vehicle, named_derivatives, nominal_value, parse_name, values_for
@@ -208,7 +208,7 @@ def sweep(
     scenario: str,
     grid: Mapping[str, Sequence[float]],
     transcription: str = "collocation",
-    segments: int = DEFAULT_SEGMENTS,
+    segments: int = SWEEP_SEGMENTS,
     batch: int = 32,
     out: str | os.PathLike | None = None,
     warm_start: str | np.ndarray = "nominal",
