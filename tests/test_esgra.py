@@ -243,7 +243,11 @@ def test_supplied_jacobian_matches_autodiff():
     sol = minimize(NLP(p.objective, eq=p.eq, eq_jac=jac), x0, SOLVER)
     ref = _solved("HS40")
     assert int(sol.iterations) == int(ref.iterations)
-    np.testing.assert_allclose(np.asarray(sol.x), np.asarray(ref.x), rtol=1e-10, atol=1e-12)
+    # The two Jacobians differ by round-off only; the quasi-Newton pairs carry that difference through
+    # the iterations, and both runs stop at Q <= 1e-12, i.e. |x - x*| of order 1e-6 at worst: 1e-8 is
+    # tight enough to show that the same path was followed.
+    np.testing.assert_allclose(np.asarray(sol.x), np.asarray(ref.x), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(float(sol.objective), p.f_star, rtol=1e-9)
 
 
 # -------------------------------------------------------------------------- jit, vmap and no retracing

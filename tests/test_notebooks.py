@@ -3,7 +3,7 @@
 The notebooks are thin (they call the library), so what this checks is that the documented workflows run
 as written: each notebook is executed with nbclient in a fresh kernel (the "python3" kernel of the test
 environment), from the notebooks/ folder as working directory, with the environment variables that make
-it small: 4 segments per phase, only the nominal case and scenario 1 in notebook 01, 2 x 2 sweep grids in
+it small: 5 segments per phase, only the nominal case and scenario 1 in notebook 01, 2 x 2 sweep grids in
 notebook 02. The executed copy and every figure go to the test's temporary folder, never into the
 repository. The JAX compilation cache of conftest.py reaches the kernels through the environment, so a
 second run loads the compiled solves instead of recompiling them.
@@ -20,7 +20,9 @@ NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 # Generous: a cold cell compiles one or two solves (about 50-100 s each on 2 shared cores).
 CELL_TIMEOUT_S = 900
-SMALL = {"STAGEJAX_NB_SEGMENTS": "4", "STAGEJAX_NB_QUICK": "1", "STAGEJAX_NB_GRID": "2"}
+# 5 segments: the same mesh as tests/test_cli.py and tests/test_vlm1.py, so that the notebook kernels and
+# those tests share compiled solves through the persistent compilation cache.
+SMALL = {"STAGEJAX_NB_SEGMENTS": "5", "STAGEJAX_NB_QUICK": "1", "STAGEJAX_NB_GRID": "2"}
 
 
 def test_notebooks_exist():

@@ -248,7 +248,10 @@ def test_sensitivities_against_finite_differences(swept, tp):
     out, result = swept
     base = VehicleValues.of(find_vehicle(tp))
     z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
-    run, _ = compile_case(tp, base, z0, ESGRA())
+    # The re-solves stop at eps_q = 1e-8 (the single VLM-1 runs' tolerance; payload to ~1e-6 kg): the
+    # r2 + 0.002 case at 4 segments sits where the Jacobian jumps (a kink of the piecewise model: Q
+    # alternates between 5e-9 and 1.5e-7 at points 1e-12 apart in f) and cannot reach the sweep's 1e-10.
+    run, _ = compile_case(tp, base, z0, ESGRA(eps_q=1e-8))
     nominal = run(base, z0)
     names = ("ms01", "ms02", "r1", "r2")
     steps = {"ms01": 20.0, "ms02": 20.0, "r1": 0.002, "r2": 0.002}

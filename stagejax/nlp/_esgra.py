@@ -416,7 +416,7 @@ class _Restoration(eqx.Module):
     ok: Array
 
 
-def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, max_steps, stall_ratio):
+def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, refresh, max_steps, stall_ratio):
     """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g.
 
     beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
@@ -436,7 +436,7 @@ def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, max_steps,
         factor=factor,
         free=free,
         fresh=jnp.asarray(fresh),
-        refresh=jnp.asarray(False),
+        refresh=jnp.asarray(refresh),
         steps=jnp.asarray(0),
         stall=jnp.asarray(0),
         jacobian_evaluations=jnp.asarray(0),
@@ -566,14 +566,19 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
     # Slacks start at the inequality margin (sgra.md): an inactive constraint starts exactly satisfied.
     z = jnp.concatenate([x, jnp.maximum(-fn.ineq(x), 0.0)])
     g = fn.constraints(z)
-    jac = fn.jacobian(z)
     # The first restoration holds no bound a priori (a guess far from feasibility would otherwise stall);
-    # the step cap still keeps it in the box and blocks the variables that it pushes outward.
+    # the step cap still keeps it in the box and blocks the variables that it pushes outward. Its
+    # Jacobian is evaluated inside the restoration (refresh at the first iteration), so the compiled
+    # program holds one Jacobian fewer; the placeholder's jac and factor are never used.
     all_free = jnp.ones(z.shape, bool)
     zero = jnp.zeros((), z.dtype)
+    m = g.shape[0]
+    empty = jnp.zeros((m,), z.dtype)
     placeholder = _Gradient(
-        jac=jac,
-        factor=_factorize(jac, all_free, opts.ridge),
+        jac=jnp.zeros((m, z.shape[0]), z.dtype),
+        factor=_Factor(
+            jnp.eye(m, dtype=z.dtype), jnp.ones((m,), z.dtype), empty, empty, jnp.ones((), z.dtype)
+        ),
         free=all_free,
         lam=jnp.zeros(g.shape, z.dtype),
         residual=jnp.zeros(z.shape, z.dtype),
@@ -599,7 +604,7 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
         initial=jnp.asarray(True),
         cycle=jnp.asarray(0),
         restoration_steps=jnp.asarray(0),
-        jacobian_evaluations=jnp.asarray(1),
+        jacobian_evaluations=jnp.asarray(0),
         done=jnp.asarray(False),
         status=jnp.asarray(_code(Status.max_cycles), jnp.int32),
         history=History(nan, nan, nan, nan, nan),
@@ -662,6 +667,7 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
             gp.jac,
             gp.factor,
             gp.free,
+            False,
             s.initial,
             max_steps,
             stall_ratio,
@@ -694,7 +700,17 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     P = jnp.where(accepted, P, s.P)
     f = fn.objective(z)
     new_gp = _gradient_phase(fn, opts, z, lb, ub, gp)
-    new_gp = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), new_gp, gp)
+    # A quasi-Newton direction along which no step was accepted is not yet a failure: the metric is
+    # dropped and the cycle is retried from the same point along the projected gradient itself.
+    retry = ~accepted & ~s.initial & gp.newton
+    pg = gp.residual * gp.free
+    plain = eqx.tree_at(
+        lambda q: (q.direction, q.slope, q.newton, q.count, q.pairs_s, q.pairs_y),
+        gp,
+        (pg, -gp.Q, jnp.asarray(False), jnp.zeros_like(gp.count), 0 * gp.pairs_s, 0 * gp.pairs_y),
+    )
+    kept = jax.tree.map(lambda a, b: jnp.where(retry, a, b), plain, gp)
+    new_gp = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), new_gp, kept)
 
     cycle = s.cycle + (accepted & ~s.initial).astype(s.cycle.dtype)
     finite = jnp.isfinite(f) & _finite_gradient(new_gp)
@@ -705,7 +721,7 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
         _code(Status.step_failed),
     )
     status = jnp.where(
-        ~accepted,
+        ~accepted & ~retry,
         failure,
         jnp.where(
             ~finite,
@@ -713,7 +729,7 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
             jnp.where(converged, _code(Status.converged), _code(Status.max_cycles)),
         ),
     ).astype(jnp.int32)
-    done = ~accepted | ~finite | converged | (cycle >= opts.max_cycles)
+    done = (~accepted & ~retry) | ~finite | converged | (cycle >= opts.max_cycles)
     recorded = _record(
         s.history, cycle, P, new_gp.Q, f, _violation(fn, z, g), jnp.where(s.initial, jnp.nan, alpha)
     )
