@@ -363,3 +363,37 @@ def test_optax_design_against_sweep(swept):
     assert abs(design.scale - s_sweep) < 0.05, (design.scale, s_sweep, merit, design.history)
     # And the design is at least as good as every sampled point, up to the curvature over that distance.
     assert design.merit >= merit.max() * (1 - 1e-3)
+
+
+@pytest.mark.parametrize("failed", [(), (4,)], ids=["all-converged", "one-failed"])
+def test_figures_draw_contours_and_mark_failures(tmp_path, monkeypatch, failed):
+    # A fake 3 x 3 result (no solve): the contour must be drawn whether or not a case failed (with none
+    # failed, numpy's mask is the scalar `nomask`), and a failed case is masked out, not interpolated.
+    import matplotlib.axes
+
+    from stagejax.sweeps._figures import sweep_figures
+
+    calls = []
+    original = matplotlib.axes.Axes.contourf
+
+    def counting(self, X, Y, Z, *args, **kwargs):
+        calls.append(np.ma.getmaskarray(Z).copy())
+        return original(self, X, Y, Z, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "contourf", counting)
+    axes = (np.array([0.12, 0.13, 0.14]), np.array([350.0, 400.0, 450.0]))
+    payload = 300.0 - 1000.0 * axes[0][:, None] - 0.2 * axes[1][None, :]
+    converged = np.ones(9, bool)
+    converged[list(failed)] = False
+    result = types.SimpleNamespace(
+        axes=axes,
+        names=("r2", "ms02"),
+        shape=(3, 3),
+        scenario="2",
+        converged=converged,
+        table={"payload_kg": payload.ravel(), "split": np.full(9, 0.2)},
+    )
+    paths = sweep_figures(result, tmp_path / "fake")
+    assert [p.name for p in paths] == ["fake_payload.png", "fake_split.png"]
+    assert len(calls) == 2
+    assert calls[0].ravel().tolist() == [i in failed for i in range(9)]

@@ -113,7 +113,7 @@ def run_sweep_command(args) -> int:
     print(
         f"sweeping VLM-1 scenario {args.scenario} / {args.transcription}, {args.segments} segments per "
         f"phase: "
-        f"{n_cases} cases over {', '.join(grid)} in batches of {args.batch} ...",
+        f"{n_cases} cases over {', '.join(grid)} in batches of {min(args.batch, n_cases)} ...",
         flush=True,
     )
     try:

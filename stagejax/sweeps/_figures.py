@@ -54,7 +54,8 @@ def sweep_figures(result, stem) -> list[Path]:
                 values, good = values.T, good.T
             X, Y = np.meshgrid(result.axes[i], result.axes[j], indexing="ij")
             masked = np.ma.masked_where(~good | ~np.isfinite(values), values)
-            if np.count_nonzero(~masked.mask) >= 4 and min(masked.shape) >= 2:
+            # getmaskarray: with nothing masked, .mask is the scalar nomask, not an array.
+            if np.count_nonzero(~np.ma.getmaskarray(masked)) >= 4 and min(masked.shape) >= 2:
                 filled = ax.contourf(X, Y, masked, levels=12, cmap="viridis")
                 lines = ax.contour(X, Y, masked, levels=filled.levels, colors="k", linewidths=0.5)
                 ax.clabel(lines, fmt="%.4g", fontsize=7)

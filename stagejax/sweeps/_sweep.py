@@ -231,8 +231,8 @@ def sweep(
             The cases are the full factorial, the last name varying fastest.
         transcription: "collocation" (Hermite-Simpson) or "shooting".
         segments: segments per phase.
-        batch: cases per vmapped solve (rounded up to a multiple of the device count; the last batch is
-            padded with the nominal case, whose results are discarded).
+        batch: cases per vmapped solve (at most the number of cases, rounded up to a multiple of the
+            device count; the last batch is padded with the nominal case, whose results are discarded).
         out: output folder for the CSV, NPZ, figures and the checkpoints (out/checkpoints/<key>/); None
             keeps everything in memory (no resume).
         warm_start: "nominal" (solve the nominal case once from the default guess and start every case from
@@ -262,6 +262,8 @@ def sweep(
     if isinstance(warm_start, str) and warm_start not in WARM_STARTS:
         raise ValueError(f"sweep(warm_start={warm_start!r}): use one of {WARM_STARTS} or a decision vector.")
     n_dev = len(jax.devices()) if shard else 1
+    # Never wider than the grid: a 3-case sweep in a batch of 32 would solve 29 padding cases.
+    batch = min(batch, len(cases))
     batch = -(-batch // n_dev) * n_dev
     tp = transcribe(vlm1_problem(scenario, data=data), vlm1_transcription(transcription, segments))
     base = VehicleValues.of(find_vehicle(tp))
