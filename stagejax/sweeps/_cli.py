@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenarios.vlm1 import SWEEP_SEGMENTS, SCENARIOS, TRANSCRIPTIONS
+from ..scenarios.vlm1 import SCENARIOS, SWEEP_SEGMENTS, TRANSCRIPTIONS
 
 
 def parse_axis(text: str) -> tuple[str, np.ndarray]:
