@@ -11,7 +11,6 @@ Run:  python benchmarks/mesh_refinement.py --segments 20 --cases nominal 1 2 --t
 from __future__ import annotations
 
 import argparse
-import json
 
 
 def run(scenario: str, transcription: str, segments: int) -> dict:
@@ -68,8 +67,9 @@ def main(argv=None):
                 f"{change:+.3f} kg"
             )
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
+        from stagejax.report import write_json
+
+        write_json(rows, args.json)
 
 
 if __name__ == "__main__":

@@ -163,7 +163,7 @@ def test_summarize_masses_orbit_and_margins(run):
     assert s["payload_kg"] == run["json"]["payload_kg"] and s["nlp"] == run["json"]["nlp"]
     # With 4-5 Hermite-Simpson segments per phase the mesh is coarse: the re-simulated end state differed by
     # about 2.5 km and 8 m/s from the transcribed one when this test was written. The bounds are a few
-    # times that; at the default 10 segments the gap is far smaller.
+    # times that; at the default 20 segments the gap is far smaller.
     resim, target = s["resim_final"], s["target"]
     assert abs(resim["altitude_m"] - target["altitude_m"]) < 10e3
     assert abs(resim["speed_m_s"] - target["speed_m_s"]) < 30.0

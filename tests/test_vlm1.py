@@ -3,10 +3,10 @@ beyond the vehicle's energy ends with a restoration failure instead of a number.
 
 Five segments per phase keep the compile and solve short (the CLI tests compile the same scenario-1
 program, which the persistent compilation cache then shares). The payload on this mesh differs from the
-10-segment one by about 0.5 kg, so the checks here are structural (convergence, active constraints,
-statuses) rather than the paper's numbers, which the README's report reproduces at 10 segments. Four
-segments are too coarse: the kinks of the CA(Mach) table make that NLP non-smooth, and both ESGRA and
-IPOPT (benchmarks/peers/casadi_vlm1.py) stall on it without meeting their optimality tolerance.
+default-mesh one by about 0.5 kg, so the checks here are structural (convergence, active constraints,
+statuses) rather than the paper's numbers, which the README's report reproduces at 20 segments. (With
+the linear CA(Mach) table of vlm1.md, four segments stalled both ESGRA and IPOPT on the table's kinks;
+the monotone cubic now used is C1.)
 """
 
 import equinox as eqx

@@ -62,7 +62,7 @@ class ESGRA(eqx.Module):
             the new lambda; the memory is emptied when the free set changes. Beyond the paper's SGRA
             (its direction is the plain or conjugate gradient); it turns the slow linear tail of an
             ill-conditioned problem into a superlinear one (VLM-1 scenario 1: 11 cycles instead of 145;
-            Hock-Schittkowski set: fewer or equal cycles on 22 of 25 problems). Default 8; 0: off.
+            Hock-Schittkowski set: fewer or equal cycles on 24 of 25 problems). Default 8; 0: off.
         step_rule: "quadratic" (two quadratic interpolations of F along the direction, sgra.md) or
             "backtracking" (the trial step itself, halved until restoration succeeds with a lower F).
         ridge: ridge added to the unit-diagonal (Jacobi-scaled) matrix A_F A_F^T before its Cholesky
@@ -574,6 +574,7 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
     zero = jnp.zeros((), z.dtype)
     m = g.shape[0]
     empty = jnp.zeros((m,), z.dtype)
+    pairs_s, pairs_y, count, newton = _empty_memory(opts, z)
     placeholder = _Gradient(
         jac=jnp.zeros((m, z.shape[0]), z.dtype),
         factor=_Factor(
@@ -588,10 +589,10 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
         slope=zero,
         point=z,
         objective_gradient=jnp.zeros(z.shape, z.dtype),
-        pairs_s=_empty_memory(opts, z)[0],
-        pairs_y=_empty_memory(opts, z)[1],
-        count=jnp.asarray(0),
-        newton=jnp.asarray(False),
+        pairs_s=pairs_s,
+        pairs_y=pairs_y,
+        count=count,
+        newton=newton,
     )
     nan = jnp.full((opts.max_cycles + 1,), jnp.nan, z.dtype)
     return _State(

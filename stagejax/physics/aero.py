@@ -107,7 +107,8 @@ def mach_number(speed: ArrayLike, speed_of_sound: ArrayLike) -> Array:
     return jnp.asarray(speed) / speed_of_sound
 
 
-_INTERPOLATIONS = ("monotone-cubic", "linear")
+# The CA(Mach) interpolants, default first.
+INTERPOLATIONS = ("monotone-cubic", "linear")
 
 
 def monotone_cubic(x: ArrayLike, xp: Array, fp: Array) -> Array:
@@ -169,10 +170,9 @@ class AxialAerodynamics(eqx.Module):
     interpolation: str = eqx.field(static=True, default="monotone-cubic")
 
     def __check_init__(self):
-        if self.interpolation not in _INTERPOLATIONS:
+        if self.interpolation not in INTERPOLATIONS:
             raise ValueError(
-                f"AxialAerodynamics(interpolation={self.interpolation!r}): "
-                f"use one of {list(_INTERPOLATIONS)}."
+                f"AxialAerodynamics(interpolation={self.interpolation!r}): use one of {list(INTERPOLATIONS)}."
             )
 
     def coefficient(self, mach: ArrayLike) -> Array:

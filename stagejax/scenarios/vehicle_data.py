@@ -15,7 +15,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from ..physics.aero import AxialAerodynamics
+from ..physics.aero import INTERPOLATIONS, AxialAerodynamics
 from ..physics.dynamics import AscentDynamics
 from ..physics.earth import Earth
 from ..physics.vehicle import Vehicle
@@ -398,11 +398,11 @@ def _number_list(table: Mapping[str, Any], key: str, where: str) -> np.ndarray:
 
 
 def _interpolation(table: Mapping[str, Any]) -> str:
-    value = table.get("interpolation", "monotone-cubic")
-    if value not in ("monotone-cubic", "linear"):
+    value = table.get("interpolation", INTERPOLATIONS[0])
+    if value not in INTERPOLATIONS:
         raise ValueError(
-            f'aerodynamics.interpolation: got {value!r}; expected "monotone-cubic" (C1, the default) or '
-            '"linear"'
+            f"aerodynamics.interpolation: got {value!r}; expected one of {list(INTERPOLATIONS)} "
+            f"(default {INTERPOLATIONS[0]!r}, C1)"
         )
     return value
 
