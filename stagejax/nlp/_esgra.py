@@ -12,6 +12,11 @@ shared/reference/sgra.md.
 Everything is one `lax.while_loop` over gradient cycles (init / step / terminate / postprocess), with
 nested loops for the trial steps of a cycle, the restoration iterations and the restoration step halving,
 so the solve is jittable and vmappable over batches of NLPs whose callables are PyTrees.
+
+Compile time is dominated by the copies of the constraint function and its Jacobian that the program
+holds (each a full copy of the dynamics), so each appears in as few places as possible: the constraints
+in the restoration loop and in the step-size interpolation, the Jacobian only in the restoration loop
+(which ends by re-linearising at its solution for the next gradient phase).
 """
 
 from collections.abc import Callable
@@ -312,15 +317,14 @@ def _two_loop(pairs_s, pairs_y, count, g):
     return out
 
 
-def _gradient_phase(fn, opts: ESGRA, z, lb, ub, previous: _Gradient | None):
-    """Multipliers, optimality error Q and search direction at the feasible point z.
+def _gradient_phase(fn, opts: ESGRA, z, jac, lb, ub, previous: _Gradient | None):
+    """Multipliers, optimality error Q and search direction at the feasible point z (jac: A at z).
 
     Every variable at a bound is held; the held one whose bound multiplier has the wrong sign most strongly
     (largest |r_j| with -r_j pointing into the box) is released, one per cycle, and only when the
     direction recomputed with it free still moves it inward (sgra.md).
     """
     grad = fn.gradient(z)
-    jac = fn.jacobian(z)
     lo, hi = _at_bounds(z, lb, ub)
     free0 = ~(lo | hi)
     factor0 = _factorize(jac, free0, opts.ridge)
@@ -402,6 +406,7 @@ class _Restoration(eqx.Module):
     z: Array
     g: Array
     P: Array
+    evaluated: Array  # g, P are the constraints at z (False until the first iteration evaluates them)
     # frozen linearisation
     jac: Array
     factor: _Factor
@@ -416,89 +421,121 @@ class _Restoration(eqx.Module):
     ok: Array
 
 
-def _restore(fn, opts: ESGRA, lb, ub, z, g, jac, factor, free, fresh, refresh, max_steps, stall_ratio):
-    """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g.
+def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, stall_ratio):
+    """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from z.
 
     beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
     the caller stay held; a free variable that a correction would push out through its bound becomes held
     for the rest of this restoration. The Jacobian stays frozen while P falls at least by
     `jacobian_refresh` per step. The restoration fails when P has not fallen below `stall_ratio` P in
     `stall_limit` consecutive iterations, when P cannot be decreased even with a fresh Jacobian, or after
-    `max_steps` iterations.
+    `max_steps` iterations. A restoration that succeeds ends with the Jacobian (and its factor over the
+    restoration's free set) evaluated at its final point, which the next gradient phase uses.
+
+    The loop holds the only constraint evaluation and the only Jacobian evaluation of the restoration (its
+    first iteration evaluates g(z), its last re-linearises at the solution), so that each is compiled once.
     """
-    P = jnp.dot(g, g)
-    converged = P <= opts.eps_p
+    m = jac.shape[0]
     state = _Restoration(
         z=z,
-        g=g,
-        P=P,
+        g=jnp.zeros((m,), z.dtype),
+        P=jnp.asarray(jnp.inf, z.dtype),
+        evaluated=jnp.asarray(False),
         jac=jac,
         factor=factor,
         free=free,
-        fresh=jnp.asarray(fresh),
+        fresh=jnp.asarray(False),
         refresh=jnp.asarray(refresh),
         steps=jnp.asarray(0),
         stall=jnp.asarray(0),
         jacobian_evaluations=jnp.asarray(0),
-        done=converged | ~jnp.isfinite(P),
-        ok=converged,
+        done=jnp.asarray(False),
+        ok=jnp.asarray(False),
     )
 
     def body(s: _Restoration) -> _Restoration:
+        relinearising = s.refresh & s.evaluated
+        # Converged already: this iteration only re-linearises at the solution, for the gradient phase
+        # (which factorises over its own free set, so no factor is computed here).
+        finishing = s.evaluated & (s.P <= opts.eps_p)
+
         def relinearise():
             new_jac = fn.jacobian(s.z)
-            return new_jac, _factorize(new_jac, s.free, opts.ridge)
+            factor = lax.cond(
+                finishing, lambda: s.factor, lambda: _factorize(new_jac, s.free, opts.ridge)
+            )
+            return new_jac, factor
 
-        jac, factor = lax.cond(s.refresh, relinearise, lambda: (s.jac, s.factor))
-        fresh = s.fresh | s.refresh
-        dz = -(jac.T @ factor.solve(s.g)) * s.free
+        jac, factor = lax.cond(relinearising, relinearise, lambda: (s.jac, s.factor))
+        fresh = s.fresh | relinearising
+        stepping = s.evaluated & ~finishing
+        dz = jnp.where(stepping, -(jac.T @ factor.solve(s.g)) * s.free, 0.0)
 
         lo, hi = _at_bounds(s.z, lb, ub)
         block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
         blocked = jnp.any(block)
         t_max, j, bound_j = _max_step(s.z, dz, lb, ub, s.free)
 
-        def trial(beta):
+        def not_decreased(Py):
+            return ~(jnp.isfinite(Py) & (Py < s.P))
+
+        # beta = beta0, beta0 / 2, ... until P decreases (one trial when the iteration only evaluates g(z)).
+        def trial(c):
+            k, beta, _, _, _, started = c
+            k = jnp.where(started, k + 1, k)
+            beta = jnp.where(started, 0.5 * beta, beta)
             y = _move(s.z, dz, beta, t_max, j, bound_j, lb, ub)
             gy = fn.constraints(y)
-            return y, gy, jnp.dot(gy, gy)
+            return k, beta, y, gy, jnp.dot(gy, gy), jnp.asarray(True)
 
-        def not_decreased(c):
-            return ~(jnp.isfinite(c[4]) & (c[4] < s.P))
-
-        def halve(c):
-            k, beta, *_ = c
-            return (k + 1, 0.5 * beta, *trial(0.5 * beta))
+        def more(c):
+            k, _, _, _, Py, started = c
+            halving = stepping & ~blocked & (k < _MAX_BETA_HALVINGS) & not_decreased(Py)
+            return ~finishing & ~(blocked & stepping) & (~started | halving)
 
         beta0 = jnp.minimum(1.0, t_max)
-        carry = (jnp.asarray(0), beta0, *trial(beta0))
-        k, beta, y, gy, Py = lax.while_loop(
-            lambda c: ~blocked & (c[0] < _MAX_BETA_HALVINGS) & not_decreased(c), halve, carry
-        )
-        decreased = ~blocked & ~not_decreased((k, beta, y, gy, Py))
+        carry = (jnp.asarray(0), beta0, s.z, s.g, s.P, jnp.asarray(False))
+        k, beta, y, gy, Py, _ = lax.while_loop(more, trial, carry)
 
+        # The first iteration: g(z) is now known; no step was taken.
+        first = ~s.evaluated
+        decreased = stepping & ~blocked & ~not_decreased(Py)
         capped = decreased & (beta >= t_max)
         new_free = s.free & ~block & ~(capped & (jnp.arange(s.z.shape[0]) == j))
         halved = decreased & (Py <= stall_ratio * s.P)
-        stall = jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1))
-        failed = (~blocked & ~decreased & fresh) | (stall >= opts.stall_limit)
-        new_P = jnp.where(decreased, Py, s.P)
+        stall = jnp.where(
+            stepping, jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1)), s.stall
+        )
+        failed = stepping & ((~blocked & ~decreased & fresh) | (stall >= opts.stall_limit))
+        new_z = jnp.where(decreased, y, s.z)
+        new_g = jnp.where(decreased | first, gy, s.g)
+        new_P = jnp.where(decreased | first, Py, s.P)
+        new_fresh = fresh & ~decreased
         converged = new_P <= opts.eps_p
-        steps = s.steps + 1
+        steps = s.steps + stepping.astype(s.steps.dtype)
+        refresh = jnp.where(
+            stepping,
+            blocked | capped | (~decreased) | (Py > opts.jacobian_refresh * s.P),
+            s.refresh & ~relinearising,
+        )
         return _Restoration(
-            z=jnp.where(decreased, y, s.z),
-            g=jnp.where(decreased, gy, s.g),
+            z=new_z,
+            g=new_g,
             P=new_P,
+            evaluated=jnp.asarray(True),
             jac=jac,
             factor=factor,
             free=new_free,
-            fresh=fresh & ~decreased,
-            refresh=blocked | capped | (~decreased) | (Py > opts.jacobian_refresh * s.P),
+            fresh=new_fresh,
+            # A converged restoration re-linearises once more at its final point before it stops.
+            refresh=refresh | (converged & ~new_fresh),
             steps=steps,
             stall=stall,
-            jacobian_evaluations=s.jacobian_evaluations + s.refresh.astype(s.steps.dtype),
-            done=converged | failed | (steps >= max_steps),
-            ok=converged,
+            jacobian_evaluations=s.jacobian_evaluations + relinearising.astype(s.steps.dtype),
+            done=jnp.where(
+                converged, new_fresh, failed | (steps >= max_steps) | ~jnp.isfinite(new_P)
+            ),
+            ok=converged & new_fresh,
         )
 
     return lax.while_loop(lambda s: ~s.done, body, state)
@@ -565,14 +602,16 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
     x = jnp.clip(x0, lb[: fn.n], ub[: fn.n])
     # Slacks start at the inequality margin (sgra.md): an inactive constraint starts exactly satisfied.
     z = jnp.concatenate([x, jnp.maximum(-fn.ineq(x), 0.0)])
-    g = fn.constraints(z)
+    # The constraints at the guess are first evaluated by the first restoration (one evaluation site in
+    # the compiled program fewer); until then g and P are placeholders, and lambda = 0 ignores g.
+    m = fn.me + fn.mi
+    g = jnp.zeros((m,), z.dtype)
     # The first restoration holds no bound a priori (a guess far from feasibility would otherwise stall);
     # the step cap still keeps it in the box and blocks the variables that it pushes outward. Its
     # Jacobian is evaluated inside the restoration (refresh at the first iteration), so the compiled
     # program holds one Jacobian fewer; the placeholder's jac and factor are never used.
     all_free = jnp.ones(z.shape, bool)
     zero = jnp.zeros((), z.dtype)
-    m = g.shape[0]
     empty = jnp.zeros((m,), z.dtype)
     pairs_s, pairs_y, count, newton = _empty_memory(opts, z)
     placeholder = _Gradient(
@@ -599,7 +638,7 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
         z=z,
         f=fn.objective(z),
         g=g,
-        P=jnp.dot(g, g),
+        P=jnp.asarray(jnp.inf, z.dtype),
         gradient=placeholder,
         alpha=jnp.asarray(jnp.nan, z.dtype),
         initial=jnp.asarray(True),
@@ -656,22 +695,9 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     stall_ratio = jnp.where(s.initial, 0.9, 0.5)
 
     def attempt(c):
-        tries, alpha, _, _, z, g, P, steps, jevals = c
-        y = move(alpha)
+        tries, alpha, _, _, z, g, P, jac, steps, jevals = c
         rs = _restore(
-            fn,
-            opts,
-            lb,
-            ub,
-            y,
-            fn.constraints(y),
-            gp.jac,
-            gp.factor,
-            gp.free,
-            False,
-            s.initial,
-            max_steps,
-            stall_ratio,
+            fn, opts, lb, ub, move(alpha), gp.jac, gp.factor, gp.free, s.initial, max_steps, stall_ratio
         )
         # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
         # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
@@ -686,21 +712,25 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
             rs.z,
             rs.g,
             rs.P,
+            rs.jac,
             steps + rs.steps,
             jevals + rs.jacobian_evaluations,
         )
 
     zero = jnp.asarray(0)
     no = jnp.asarray(False)
-    carry = (zero, alpha0, no, no, s.z, s.g, s.P, zero, zero)
-    tries, alpha, accepted, restored, z, g, P, steps, jevals = lax.while_loop(
+    carry = (zero, alpha0, no, no, s.z, s.g, s.P, gp.jac, zero, zero)
+    tries, alpha, accepted, restored, z, g, P, jac, steps, jevals = lax.while_loop(
         lambda c: ~c[2] & (c[0] < max_tries), attempt, carry
     )
-    z = jnp.where(accepted, z, s.z)
-    g = jnp.where(accepted, g, s.g)
-    P = jnp.where(accepted, P, s.P)
+    # A failed first restoration reports where it got to (the guess itself has never been evaluated).
+    moved = accepted | s.initial
+    z = jnp.where(moved, z, s.z)
+    g = jnp.where(moved, g, s.g)
+    P = jnp.where(moved, P, s.P)
     f = fn.objective(z)
-    new_gp = _gradient_phase(fn, opts, z, lb, ub, gp)
+    # The accepted restoration ended with the Jacobian at z.
+    new_gp = _gradient_phase(fn, opts, z, jac, lb, ub, gp)
     # A quasi-Newton direction along which no step was accepted is not yet a failure: the metric is
     # dropped and the cycle is retried from the same point along the projected gradient itself.
     retry = ~accepted & ~s.initial & gp.newton
@@ -759,7 +789,7 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
         initial=jnp.asarray(False),
         cycle=cycle,
         restoration_steps=s.restoration_steps + steps,
-        jacobian_evaluations=s.jacobian_evaluations + jevals + accepted.astype(jevals.dtype),
+        jacobian_evaluations=s.jacobian_evaluations + jevals,
         done=done,
         status=status,
         history=history,
