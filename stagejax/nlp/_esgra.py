@@ -461,9 +461,7 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
 
         def relinearise():
             new_jac = fn.jacobian(s.z)
-            factor = lax.cond(
-                finishing, lambda: s.factor, lambda: _factorize(new_jac, s.free, opts.ridge)
-            )
+            factor = lax.cond(finishing, lambda: s.factor, lambda: _factorize(new_jac, s.free, opts.ridge))
             return new_jac, factor
 
         jac, factor = lax.cond(relinearising, relinearise, lambda: (s.jac, s.factor))
@@ -503,9 +501,7 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
         capped = decreased & (beta >= t_max)
         new_free = s.free & ~block & ~(capped & (jnp.arange(s.z.shape[0]) == j))
         halved = decreased & (Py <= stall_ratio * s.P)
-        stall = jnp.where(
-            stepping, jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1)), s.stall
-        )
+        stall = jnp.where(stepping, jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1)), s.stall)
         failed = stepping & ((~blocked & ~decreased & fresh) | (stall >= opts.stall_limit))
         new_z = jnp.where(decreased, y, s.z)
         new_g = jnp.where(decreased | first, gy, s.g)
@@ -532,9 +528,7 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
             steps=steps,
             stall=stall,
             jacobian_evaluations=s.jacobian_evaluations + relinearising.astype(s.steps.dtype),
-            done=jnp.where(
-                converged, new_fresh, failed | (steps >= max_steps) | ~jnp.isfinite(new_P)
-            ),
+            done=jnp.where(converged, new_fresh, failed | (steps >= max_steps) | ~jnp.isfinite(new_P)),
             ok=converged & new_fresh,
         )
 
