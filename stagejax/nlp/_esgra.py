@@ -30,6 +30,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array
 
+from ._gram import GramStructure, StructuredGram, augment, structured_gram
 from ._nlp import NLP
 from ._solution import History, Multipliers, Solution, Status
 
@@ -77,6 +78,9 @@ class ESGRA(eqx.Module):
         jacobian_refresh: within a restoration the Jacobian (and its factorisation) is frozen and
             re-evaluated only when a step leaves P above this fraction of its previous value (0.25: P fell by
             less than 4x), or when the free set changes.
+        structured: factorise A_F A_F^T by the block structure the NLP supplies (`NLP.structure`: block-
+            tridiagonal defect rows, a few global columns, a short border of other rows) instead of
+            densely; ignored when the NLP supplies none. Same linear algebra, O(m) instead of O(m^3).
         verbose: print one line per cycle with `jax.debug.print`.
 
     Raises:
@@ -96,6 +100,7 @@ class ESGRA(eqx.Module):
     ridge: float = eqx.field(static=True, default=1e-14)
     first_step_fraction: float = eqx.field(static=True, default=0.01)
     jacobian_refresh: float = eqx.field(static=True, default=0.25)
+    structured: bool = eqx.field(static=True, default=True)
     verbose: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
@@ -127,9 +132,13 @@ class ESGRA(eqx.Module):
 class _Functions:
     """Closures over an NLP in the augmented variable z = (x, s); built inside the trace."""
 
-    def __init__(self, nlp: NLP, n: int, me: int, mi: int, dtype):
+    def __init__(self, nlp: NLP, n: int, me: int, mi: int, dtype, structured: bool = True):
         self.n, self.me, self.mi, self.dtype = n, me, mi, dtype
         self.nlp = nlp
+        # Block structure of the slack-augmented Jacobian, when the NLP supplies one.
+        self.structure = None
+        if structured and nlp.structure is not None and me > 0:
+            self.structure = augment(nlp.structure, me, mi)
 
     def x_of(self, z):
         return z[: self.n]
@@ -208,59 +217,96 @@ def _move(z, dz, t, t_max, j, bound_j, lb, ub):
 # Linear algebra: Cholesky of the Jacobi-scaled A_F A_F^T, with an optional rank-one update.
 
 
-class _Factor(eqx.Module):
-    """Solver for (A_F A_F^T + a a^T) y = b from one Cholesky factor (Sherman-Morrison for a a^T).
-
-    The matrix is scaled to unit diagonal, D M D, before factorisation: equivalent to normalising the rows
-    of A, which lowers its condition number (sgra.md).
-    """
+class _DenseGram(eqx.Module):
+    """Solver for a dense SPD matrix from its lower Cholesky factor."""
 
     chol: Array
+
+    def solve(self, b):
+        return jsl.cho_solve((self.chol, True), b)
+
+
+class _Factor(eqx.Module):
+    """Solver for (A_F A_F^T + a a^T) y = b from one factorisation (Sherman-Morrison for a a^T).
+
+    The matrix is scaled to unit diagonal, D M D, before factorisation: equivalent to normalising the rows
+    of A, which lowers its condition number (sgra.md). The scaled matrix is factorised densely
+    (`_DenseGram`) or, when the NLP supplies its Jacobian's block structure, by that structure
+    (`StructuredGram`).
+    """
+
+    base: _DenseGram | StructuredGram
     scale: Array
     v: Array
     u: Array
     denom: Array
 
     def solve(self, b):
+        """M^{-1} b for b of shape (m,) or (m, q)."""
         if b.shape[0] == 0:
             return b
-        y = jsl.cho_solve((self.chol, True), self.scale * b)
-        y = y - self.u * (jnp.dot(self.v, y) / self.denom)
-        return self.scale * y
+        vector = b.ndim == 1
+        b = b[:, None] if vector else b
+        y = self.base.solve(self.scale[:, None] * b)
+        y = y - self.u[:, None] * ((self.v @ y) / self.denom)[None, :]
+        y = self.scale[:, None] * y
+        return y[:, 0] if vector else y
 
-    def add_column(self, a):
-        """The factor of M + a a^T, reusing this Cholesky factor (valid on a factor without an update)."""
+    def add_column_solve(self, a, b):
+        """(factor of M + a a^T, its solve of b), with one solve of this factorisation for both (valid on a
+        factor without an update)."""
         if a.shape[0] == 0:
-            return self
+            return self, b
         v = self.scale * a
-        u = jsl.cho_solve((self.chol, True), v)
-        return _Factor(self.chol, self.scale, v, u, 1.0 + jnp.dot(v, u))
+        both = self.base.solve(jnp.stack([v, self.scale * b], axis=1))
+        u, y = both[:, 0], both[:, 1]
+        updated = _Factor(self.base, self.scale, v, u, 1.0 + jnp.dot(v, u))
+        return updated, self.scale * (y - u * (jnp.dot(v, y) / updated.denom))
 
 
-def _factorize(jac, free, ridge):
+def _factorize(jac, free, ridge, structure: GramStructure | None = None):
     """Factor of A_F A_F^T, A_F being the Jacobian columns of the free variables."""
     m = jac.shape[0]
     dtype = jac.dtype
     if m == 0:
         e = jnp.zeros((0,), dtype)
-        return _Factor(jnp.zeros((0, 0), dtype), e, e, e, jnp.ones((), dtype))
+        return _Factor(_DenseGram(jnp.zeros((0, 0), dtype)), e, e, e, jnp.ones((), dtype))
     af = jac * free[None, :]
-    gram = af @ af.T
-    diag = jnp.diagonal(gram)
+    diag = jnp.sum(af * af, axis=1)
     # A row whose free columns are all zero (every variable in it held) keeps scale 1 and then only the
     # ridge on its diagonal: its correction is irrelevant since A_F^T sigma has no entry from that row.
     scale = jnp.where(diag > 0, 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0)), 1.0)
-    scaled = scale[:, None] * gram * scale[None, :]
-    eye = jnp.eye(m, dtype=dtype)
-    chol = jnp.linalg.cholesky(scaled + ridge * eye)
+    if structure is not None:
+        scaled_jac = scale[:, None] * af
+
+        def factor(r):
+            return structured_gram(scaled_jac, structure, r)
+
+        def finite(f):
+            parts = (f.Li, f.c_chol, f.s_chol)
+            return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in parts]))
+    else:
+        gram = af @ af.T
+        scaled = scale[:, None] * gram * scale[None, :]
+        eye = jnp.eye(m, dtype=dtype)
+
+        def factor(r):
+            return _DenseGram(jnp.linalg.cholesky(scaled + r * eye))
+
+        def finite(f):
+            return jnp.all(jnp.isfinite(f.chol))
+
     # A numerically singular Gram matrix can still break the factorisation: retry with a stronger ridge.
-    chol = lax.cond(
-        jnp.all(jnp.isfinite(chol)),
-        lambda: chol,
-        lambda: jnp.linalg.cholesky(scaled + jnp.sqrt(ridge) * eye),
-    )
+    # (A loop of at most two passes rather than a cond, so that the program holds one factorisation.)
+    def attempt(c):
+        k, _ = c
+        return k + 1, factor(jnp.where(k == 0, ridge, np.sqrt(ridge)))
+
+    shapes = jax.eval_shape(factor, ridge)
+    start = (jnp.asarray(0), jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes))
+    _, base = lax.while_loop(lambda c: (c[0] == 0) | ((c[0] == 1) & ~finite(c[1])), attempt, start)
     zero = jnp.zeros((m,), dtype)
-    return _Factor(chol, scale, zero, zero, jnp.ones((), dtype))
+    return _Factor(base, scale, zero, zero, jnp.ones((), dtype))
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -317,8 +363,11 @@ def _two_loop(pairs_s, pairs_y, count, g):
     return out
 
 
-def _gradient_phase(fn, opts: ESGRA, z, jac, lb, ub, previous: _Gradient | None):
-    """Multipliers, optimality error Q and search direction at the feasible point z (jac: A at z).
+def _gradient_phase(fn, opts: ESGRA, z, jac, factor0, lb, ub, previous: _Gradient | None):
+    """Multipliers, optimality error Q and search direction at the feasible point z.
+
+    jac is A at z and factor0 the factorisation of A_F A_F^T over the variables not at a bound (both from
+    the restoration that ended at z).
 
     Every variable at a bound is held; the held one whose bound multiplier has the wrong sign most strongly
     (largest |r_j| with -r_j pointing into the box) is released, one per cycle, and only when the
@@ -327,7 +376,6 @@ def _gradient_phase(fn, opts: ESGRA, z, jac, lb, ub, previous: _Gradient | None)
     grad = fn.gradient(z)
     lo, hi = _at_bounds(z, lb, ub)
     free0 = ~(lo | hi)
-    factor0 = _factorize(jac, free0, opts.ridge)
     lam0 = -factor0.solve(jac @ (grad * free0))
     r0 = grad + jac.T @ lam0
 
@@ -335,9 +383,9 @@ def _gradient_phase(fn, opts: ESGRA, z, jac, lb, ub, previous: _Gradient | None)
     score = jnp.where(inward, r0**2, 0.0)
     j = jnp.argmax(score)
     wanted = score[j] > opts.eps_q
-    factor1 = factor0.add_column(jac[:, j])
     free1 = free0.at[j].set(True)
-    lam1 = -factor1.solve(jac @ (grad * free1))
+    factor1, lam1 = factor0.add_column_solve(jac[:, j], jac @ (grad * free1))
+    lam1 = -lam1
     r1 = grad + jac.T @ lam1
     released = wanted & jnp.where(lo[j], r1[j] < 0, r1[j] > 0)
 
@@ -355,12 +403,13 @@ def _gradient_phase(fn, opts: ESGRA, z, jac, lb, ub, previous: _Gradient | None)
 
         # Both taken in the current tangent space: the metric acts on tangent directions only, and the
         # restoration's normal correction would otherwise pollute the curvature pairs.
-        def tangent(v):
-            v = v * free
-            return v - free * (jac.T @ factor.solve(jac @ v))
+        def tangent(v):  # v: (N,) or (N, q)
+            fv = v * (free[:, None] if v.ndim == 2 else free)
+            return fv - (free[:, None] if v.ndim == 2 else free) * (jac.T @ factor.solve(jac @ fv))
 
-        step = tangent(z - previous.point)
-        change = tangent(grad + jac.T @ lam - previous.objective_gradient - previous.jac.T @ lam)
+        raw_change = grad + jac.T @ lam - previous.objective_gradient - previous.jac.T @ lam
+        pair = tangent(jnp.stack([z - previous.point, raw_change], axis=1))
+        step, change = pair[:, 0], pair[:, 1]
         sy = jnp.dot(step, change)
         curved = sy > 1e-12 * jnp.linalg.norm(step) * jnp.linalg.norm(change)
         keep = ~restart & curved
@@ -455,14 +504,15 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
 
     def body(s: _Restoration) -> _Restoration:
         relinearising = s.refresh & s.evaluated
-        # Converged already: this iteration only re-linearises at the solution, for the gradient phase
-        # (which factorises over its own free set, so no factor is computed here).
+        # Converged already: this iteration only re-linearises at the solution, for the gradient phase.
         finishing = s.evaluated & (s.P <= opts.eps_p)
 
         def relinearise():
             new_jac = fn.jacobian(s.z)
-            factor = lax.cond(finishing, lambda: s.factor, lambda: _factorize(new_jac, s.free, opts.ridge))
-            return new_jac, factor
+            # At the solution: factorised over the variables not at a bound, for the gradient phase.
+            lo, hi = _at_bounds(s.z, lb, ub)
+            free = jnp.where(finishing, ~(lo | hi), s.free)
+            return new_jac, _factorize(new_jac, free, opts.ridge, fn.structure)
 
         jac, factor = lax.cond(relinearising, relinearise, lambda: (s.jac, s.factor))
         fresh = s.fresh | relinearising
@@ -606,13 +656,12 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
     # program holds one Jacobian fewer; the placeholder's jac and factor are never used.
     all_free = jnp.ones(z.shape, bool)
     zero = jnp.zeros((), z.dtype)
-    empty = jnp.zeros((m,), z.dtype)
     pairs_s, pairs_y, count, newton = _empty_memory(opts, z)
+    zero_jac = jnp.zeros((m, z.shape[0]), z.dtype)
+    shapes = jax.eval_shape(lambda: _factorize(zero_jac, all_free, opts.ridge, fn.structure))
     placeholder = _Gradient(
-        jac=jnp.zeros((m, z.shape[0]), z.dtype),
-        factor=_Factor(
-            jnp.eye(m, dtype=z.dtype), jnp.ones((m,), z.dtype), empty, empty, jnp.ones((), z.dtype)
-        ),
+        jac=zero_jac,
+        factor=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes),
         free=all_free,
         lam=jnp.zeros(g.shape, z.dtype),
         residual=jnp.zeros(z.shape, z.dtype),
@@ -689,7 +738,7 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     stall_ratio = jnp.where(s.initial, 0.9, 0.5)
 
     def attempt(c):
-        tries, alpha, _, _, z, g, P, jac, steps, jevals = c
+        tries, alpha, _, _, z, g, P, jac, factor, steps, jevals = c
         rs = _restore(
             fn, opts, lb, ub, move(alpha), gp.jac, gp.factor, gp.free, s.initial, max_steps, stall_ratio
         )
@@ -707,14 +756,15 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
             rs.g,
             rs.P,
             rs.jac,
+            rs.factor,
             steps + rs.steps,
             jevals + rs.jacobian_evaluations,
         )
 
     zero = jnp.asarray(0)
     no = jnp.asarray(False)
-    carry = (zero, alpha0, no, no, s.z, s.g, s.P, gp.jac, zero, zero)
-    tries, alpha, accepted, restored, z, g, P, jac, steps, jevals = lax.while_loop(
+    carry = (zero, alpha0, no, no, s.z, s.g, s.P, gp.jac, gp.factor, zero, zero)
+    tries, alpha, accepted, restored, z, g, P, jac, factor, steps, jevals = lax.while_loop(
         lambda c: ~c[2] & (c[0] < max_tries), attempt, carry
     )
     # A failed first restoration reports where it got to (the guess itself has never been evaluated).
@@ -723,8 +773,8 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     g = jnp.where(moved, g, s.g)
     P = jnp.where(moved, P, s.P)
     f = fn.objective(z)
-    # The accepted restoration ended with the Jacobian at z.
-    new_gp = _gradient_phase(fn, opts, z, jac, lb, ub, gp)
+    # The accepted restoration ended with the Jacobian at z and its factorisation.
+    new_gp = _gradient_phase(fn, opts, z, jac, factor, lb, ub, gp)
     # A quasi-Newton direction along which no step was accepted is not yet a failure: the metric is
     # dropped and the cycle is retried from the same point along the projected gradient itself.
     retry = ~accepted & ~s.initial & gp.newton
@@ -825,7 +875,7 @@ def _postprocess(fn, s: _State, lb, ub) -> Solution:
 @eqx.filter_jit
 def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     dtype = x0.dtype
-    fn = _Functions(nlp, n, me, mi, dtype)
+    fn = _Functions(nlp, n, me, mi, dtype, solver.structured)
     lower = jnp.full((n,), -jnp.inf, dtype) if nlp.lower is None else jnp.asarray(nlp.lower, dtype)
     upper = jnp.full((n,), jnp.inf, dtype) if nlp.upper is None else jnp.asarray(nlp.upper, dtype)
     lb = jnp.concatenate([lower, jnp.zeros((mi,), dtype)])

@@ -5,6 +5,8 @@ from collections.abc import Callable
 import equinox as eqx
 from jaxtyping import Array
 
+from ._gram import GramStructure
+
 __all__ = ["NLP"]
 
 
@@ -24,6 +26,8 @@ class NLP(eqx.Module):
         eq_jac: optional (n,) -> (m_e, n) dense Jacobian of `eq` (e.g. assembled by a transcription);
             when None the solver uses `jax.jacfwd(eq)`.
         ineq_jac: optional (n,) -> (m_i, n) dense Jacobian of `ineq`; when None, `jax.jacfwd(ineq)`.
+        structure: optional `GramStructure` of the equality Jacobian (block-tridiagonal rows, global
+            columns, border rows), which lets ESGRA factorise A A^T in O(m); a transcription supplies it.
     """
 
     objective: Callable[[Array], Array]
@@ -33,3 +37,4 @@ class NLP(eqx.Module):
     upper: Array | None = None
     eq_jac: Callable[[Array], Array] | None = None
     ineq_jac: Callable[[Array], Array] | None = None
+    structure: GramStructure | None = None

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ..nlp._gram import GramStructure, gram_structure
 from ..problem._laws import Free
 from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess
 from ..problem._simulate import PhaseHistory, control_values, guess_parameters, make_boundary, simulate_phases
@@ -263,6 +264,7 @@ class TranscribedProblem(eqx.Module):
     num_eq: int = eqx.field(static=True)
     num_ineq: int = eqx.field(static=True)
     groups: tuple[tuple[int, ...], ...] = eqx.field(static=True)
+    structure: GramStructure | None = None
 
     # -- decoding ---------------------------------------------------------------------------------
     def decode(self, z: Array) -> Decoded:
@@ -363,6 +365,7 @@ class TranscribedProblem(eqx.Module):
             upper=self.upper,
             eq_jac=self.eq_jac,
             ineq_jac=self.ineq_jac if has_ineq else None,
+            structure=self.structure,
         )
 
     # -- conversions ------------------------------------------------------------------------------
@@ -554,4 +557,14 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         num_eq,
         num_ineq,
         draft.groups,
+        # Defect rows in mesh order are block tridiagonal once the global columns are held out; the
+        # continuity and boundary rows form the border (ESGRA's structured factorisation).
+        gram_structure(
+            eq_rows,
+            [rps] * sum(segs),
+            num_eq,
+            offset,
+            np.asarray(global_cols + [c for cols in phase_law_cols for c in cols], dtype=int),
+            brow,
+        ),
     )

@@ -1,0 +1,280 @@
+"""The Gram matrix A A^T of a block-sparse Jacobian, factorised by its structure instead of densely.
+
+A transcribed optimal control problem has a Jacobian A (m x N) of a particular shape. Its defect rows,
+taken in mesh order and grouped into blocks of consecutive segments, touch local columns (state points,
+free control nodes) shared only with the neighbouring block, plus a few global columns (durations,
+static parameters, control-law parameters) shared by many rows; its remaining rows (continuity,
+boundary conditions, inequalities: the border) are few. Split A by rows into the defect rows A_1 and the
+border rows A_2, and A_1 by columns into its local part L and its global part G. Then
+
+    M = A A^T + ridge I = [[M_11, M_12], [M_21, M_22]],   M_11 = B + G G^T,   B = L L^T + ridge I,
+
+where B is block tridiagonal (nb blocks of b rows) and G has k << m columns. A solve M y = r is
+
+    M_11^{-1} v = B^{-1} v - W C^{-1} W^T v           (Woodbury: W = B^{-1} G, C = I + G^T W)
+    S = M_22 - M_21 M_11^{-1} M_12                    (Schur complement on the border, r_2 x r_2)
+    y_2 = S^{-1} (r_2 - M_21 M_11^{-1} r_1),  y_1 = M_11^{-1} (r_1 - M_12 y_2),
+
+with B, C and S factorised by Cholesky (all symmetric positive definite): about m b^2 + m k^2 + m r_2^2
+operations against m^3 / 3 for the dense factor, and no m x m array. On the VLM-1 Jacobians the solves
+are as accurate as the dense Cholesky's (tests/test_gram.py).
+
+`GramStructure` is what a transcription supplies (as `NLP.structure`); `gram_structure` builds it from
+the row patterns and checks that the blocks really are tridiagonal, returning None (dense factorisation)
+when they are not.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+from jax import lax
+from jaxtyping import Array
+
+__all__ = ["GramStructure", "gram_structure"]
+
+
+class GramStructure(eqx.Module):
+    """Row blocks and global columns of a Jacobian whose Gram matrix is block tridiagonal plus low rank.
+
+    Fields (integer index arrays; their shapes fix the block sizes):
+        banded_rows: (nb, b) rows of the banded part in block order; the value m (one past the last row)
+            pads the last block.
+        block_cols: (nb, w) the local columns that the rows of each block touch; the value N (one past
+            the last column) pads.
+        global_cols: (k,) columns shared across blocks (held out of the banded part).
+        border_rows: (r_2,) the equality rows outside the banded part. The solver appends the
+            inequality rows (and their slack columns) to the border.
+        border_cols: (c_2,) every column that a border row may depend on (slacks aside).
+    """
+
+    banded_rows: Array
+    block_cols: Array
+    global_cols: Array
+    border_rows: Array
+    border_cols: Array
+
+
+def gram_structure(
+    row_cols: list[np.ndarray],
+    rows_per_block: list[int],
+    num_rows: int,
+    num_cols: int,
+    global_cols: np.ndarray,
+    border_cols: np.ndarray,
+    target_block: int = 24,
+) -> GramStructure | None:
+    """The GramStructure of a Jacobian whose first rows are the banded (defect) rows.
+
+    Arguments:
+        row_cols: column indices of each banded row (rows 0 .. len(row_cols) - 1, in mesh order).
+        rows_per_block: sizes of the natural blocks (one per segment) those rows come in, in order.
+        num_rows: number of equality rows m_e; rows from len(row_cols) on are the border.
+        num_cols: number of columns N.
+        global_cols: the columns to hold out of the banded part.
+        border_cols: the columns that the border rows (and the inequalities) depend on.
+        target_block: consecutive natural blocks are merged into blocks of about this many rows.
+
+    Returns:
+        The structure, or None when the rows do not form a block-tridiagonal pattern (then the solver
+        factorises densely).
+    """
+    global_cols = np.unique(np.asarray(global_cols, dtype=int))
+    is_global = np.zeros(num_cols, bool)
+    is_global[global_cols] = True
+    m1 = len(row_cols)
+    if m1 == 0 or sum(rows_per_block) != m1:
+        return None
+    # Merge natural blocks (segments) into blocks of about target_block rows.
+    size = max(rows_per_block)
+    per = max(1, target_block // size)
+    starts = np.concatenate([[0], np.cumsum(rows_per_block)])
+    nat = len(rows_per_block)
+    groups = [(starts[i], starts[min(i + per, nat)]) for i in range(0, nat, per)]
+    b = max(hi - lo for lo, hi in groups)
+    rows = np.full((len(groups), b), num_rows, dtype=np.int64)
+    block_of_row = np.empty(m1, dtype=np.int64)
+    for k, (lo, hi) in enumerate(groups):
+        rows[k, : hi - lo] = np.arange(lo, hi)
+        block_of_row[lo:hi] = k
+    # Tridiagonal check: every local column's rows lie in at most two adjacent blocks.
+    first = np.full(num_cols, np.iinfo(np.int64).max)
+    last = np.full(num_cols, -1)
+    for r, cols in enumerate(row_cols):
+        cols = np.asarray(cols, dtype=int)
+        cols = cols[~is_global[cols]]
+        np.minimum.at(first, cols, block_of_row[r])
+        np.maximum.at(last, cols, block_of_row[r])
+    used = last >= 0
+    if np.any(last[used] - first[used] > 1):
+        return None
+    per_block = [np.flatnonzero(used & (first <= k) & (last >= k)) for k in range(len(groups))]
+    w = max(len(c) for c in per_block)
+    block_cols = np.full((len(groups), w), num_cols, dtype=np.int64)
+    for k, c in enumerate(per_block):
+        block_cols[k, : len(c)] = c
+    border = np.arange(m1, num_rows)
+    # Worth it only when the blocks and the low-rank parts are small against m.
+    if len(groups) < 3 or len(global_cols) + len(border) > num_rows // 2:
+        return None
+    return GramStructure(
+        jnp.asarray(rows, dtype=jnp.int32),
+        jnp.asarray(block_cols, dtype=jnp.int32),
+        jnp.asarray(global_cols, dtype=jnp.int32),
+        jnp.asarray(border, dtype=jnp.int32),
+        jnp.asarray(np.unique(np.asarray(border_cols, dtype=int)), dtype=jnp.int32),
+    )
+
+
+# --------------------------------------------------------------------------------------------------------
+# Block-tridiagonal Cholesky: B = L L^T, L lower block bidiagonal with diagonal blocks L_k and
+# sub-diagonal blocks Ls[k] (block row k, column k - 1; Ls[0] = 0). The inverses Li[k] of the (small)
+# diagonal blocks are kept, so that the sequential solves are matrix products (cheaper to compile and to
+# run than a triangular solve per block).
+
+
+def _btd_cholesky(D, E):
+    """(Li, Ls) of the block-tridiagonal SPD matrix with diagonal blocks D (nb, b, b) and blocks
+    E[k] = B[k, k - 1] (nb, b, b; E[0] unused)."""
+    b = D.shape[1]
+    eye = jnp.eye(b, dtype=D.dtype)
+
+    def step(prev_inv, blocks):
+        Dk, Ek = blocks
+        Ls = Ek @ prev_inv.T  # E_k L_{k-1}^{-T}
+        Lk = jnp.linalg.cholesky(Dk - Ls @ Ls.T)
+        Lk_inv = jsl.solve_triangular(Lk, eye, lower=True)
+        return Lk_inv, (Lk_inv, Ls)
+
+    E = E.at[0].set(0.0)
+    _, (Li, Ls) = lax.scan(step, eye, (D, E))
+    return Li, Ls
+
+
+def _btd_solve(Li, Ls, r):
+    """B^{-1} r for r of shape (nb, b, q)."""
+
+    def forward(prev, blocks):
+        Lik, Lsk, rk = blocks
+        yk = Lik @ (rk - Lsk @ prev)
+        return yk, yk
+
+    zero = jnp.zeros(r.shape[1:], r.dtype)
+    _, y = lax.scan(forward, zero, (Li, Ls, r))
+    Ls_next = jnp.concatenate([Ls[1:], jnp.zeros_like(Ls[:1])])
+
+    def backward(nxt, blocks):
+        Lik, Lsn, yk = blocks
+        xk = Lik.T @ (yk - Lsn.T @ nxt)
+        return xk, xk
+
+    _, x = lax.scan(backward, zero, (Li, Ls_next, y), reverse=True)
+    return x
+
+
+class StructuredGram(eqx.Module):
+    """Solver for (A A^T + ridge I) y = r by the block structure (see the module docstring)."""
+
+    banded_rows: Array
+    border_rows: Array
+    Li: Array  # (nb, b, b) inverses of the diagonal blocks of B's Cholesky factor
+    Ls: Array  # (nb, b, b) its sub-diagonal blocks
+    g1: Array  # (m_1 padded, k) global part of the banded rows
+    w: Array  # (nb * b, k) B^{-1} G
+    c_chol: Array  # Cholesky of I + G^T B^{-1} G
+    m12: Array  # (nb * b, r_2)
+    x12: Array  # (nb * b, r_2) M_11^{-1} M_12
+    s_chol: Array  # Cholesky of the border Schur complement
+
+    def _m11_solve(self, v):
+        nb, b = self.banded_rows.shape
+        x = _btd_solve(self.Li, self.Ls, v.reshape(nb, b, -1)).reshape(nb * b, -1)
+        t = jsl.cho_solve((self.c_chol, True), self.g1.T @ x) if self.g1.shape[1] else 0.0
+        return x - self.w @ t if self.g1.shape[1] else x
+
+    def solve(self, r):
+        """M^{-1} r for r of shape (m,) or (m, q)."""
+        vector = r.ndim == 1
+        r = r[:, None] if vector else r
+        m, q = r.shape
+        flat = self.banded_rows.reshape(-1)
+        r1 = jnp.concatenate([r, jnp.zeros((1, q), r.dtype)])[flat]
+        t = self._m11_solve(r1)
+        if self.border_rows.shape[0]:
+            y2 = jsl.cho_solve((self.s_chol, True), r[self.border_rows] - self.m12.T @ t)
+            t = t - self.x12 @ y2
+        y = jnp.zeros((m + 1, q), r.dtype).at[flat].set(t)[:m]
+        if self.border_rows.shape[0]:
+            y = y.at[self.border_rows].set(y2)
+        return y[:, 0] if vector else y
+
+
+def structured_gram(a, structure: GramStructure, ridge) -> StructuredGram:
+    """Factor A A^T + ridge I (a: (m, N), rows already scaled, held columns already zeroed).
+
+    `structure.border_rows` must list every row outside `structure.banded_rows` (the solver appends
+    the inequality rows to it).
+    """
+    m, N = a.shape
+    dtype = a.dtype
+    rows = structure.banded_rows
+    nb, b = rows.shape
+    flat = rows.reshape(-1)
+    # One zero row and one zero column pad the index arrays.
+    ap = jnp.zeros((m + 1, N + 1), dtype).at[:m, :N].set(a)
+    pad = (flat == m).astype(dtype)
+    cols = structure.global_cols
+    g1 = ap[flat[:, None], cols[None, :]]
+    # Each block's rows on its own local columns, and on the previous block's (all they share with it).
+    bc = structure.block_cols
+    own = ap[rows[:, :, None], bc[:, None, :]]  # (nb, b, w)
+    prev = ap[rows[1:, :, None], bc[:-1, None, :]]
+    D = jnp.einsum("kiw,kjw->kij", own, own)
+    D = D + (ridge + pad.reshape(nb, b))[:, :, None] * jnp.eye(b, dtype=dtype)
+    E = jnp.einsum("kiw,kjw->kij", prev, own[:-1])
+    E = jnp.concatenate([jnp.zeros((1, b, b), dtype), E])
+    Li, Ls = _btd_cholesky(D, E)
+    k = cols.shape[0]
+    if k:
+        w = _btd_solve(Li, Ls, g1.reshape(nb, b, k)).reshape(nb * b, k)
+        c_chol = jnp.linalg.cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
+    else:
+        w = jnp.zeros((nb * b, 0), dtype)
+        c_chol = jnp.zeros((0, 0), dtype)
+    border = structure.border_rows
+    r2 = border.shape[0]
+    partial = StructuredGram(
+        rows,
+        border,
+        Li,
+        Ls,
+        g1,
+        w,
+        c_chol,
+        jnp.zeros((nb * b, r2), dtype),
+        jnp.zeros((nb * b, r2), dtype),
+        jnp.zeros((r2, r2), dtype),
+    )
+    if r2:
+        a2 = a[border]
+        # Banded and border rows share only the border's columns (slack columns are the border's alone).
+        shared = structure.border_cols
+        m12 = ap[flat[:, None], shared[None, :]] @ a2[:, shared].T
+        x12 = partial._m11_solve(m12)
+        schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - m12.T @ x12
+        s_chol = jnp.linalg.cholesky(0.5 * (schur + schur.T))
+        partial = eqx.tree_at(lambda s: (s.m12, s.x12, s.s_chol), partial, (m12, x12, s_chol))
+    return partial
+
+
+def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructure:
+    """The structure of the slack-augmented constraints (c(x), d(x) + s): inequality rows join the border
+    and padding indices move to the new row count."""
+    m = num_eq + num_ineq
+    rows = jnp.where(structure.banded_rows >= num_eq, m, structure.banded_rows)
+    border = jnp.concatenate(
+        [structure.border_rows, jnp.arange(num_eq, m, dtype=structure.border_rows.dtype)]
+    )
+    return GramStructure(rows, structure.block_cols, structure.global_cols, border, structure.border_cols)

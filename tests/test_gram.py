@@ -1,0 +1,90 @@
+"""The structured factorisation of A A^T (stagejax.nlp._gram) against the dense Cholesky and numpy.
+
+References: numpy's dense solve of the same matrix, ESGRA's dense factorisation; the structure builder must
+refuse a pattern that is not block tridiagonal.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stagejax.nlp import ESGRA, minimize
+from stagejax.nlp._esgra import _factorize, _Functions
+from stagejax.nlp._gram import gram_structure
+from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
+from stagejax.transcription import transcribe
+
+
+@pytest.fixture(scope="module", params=["collocation", "shooting"])
+def vlm1_jacobian(request):
+    tp = transcribe(vlm1_problem("1"), vlm1_transcription(request.param, 4))
+    z0 = tp.guess()
+    fn = _Functions(tp.nlp, z0.shape[0], tp.num_eq, tp.num_ineq, z0.dtype)
+    z = jnp.concatenate([z0, jnp.maximum(-fn.ineq(z0), 0.0)])
+    return fn, jax.jit(fn.jacobian)(z)
+
+
+def test_transcriptions_supply_a_structure(vlm1_jacobian):
+    fn, _ = vlm1_jacobian
+    s = fn.structure
+    assert s is not None
+    nb, b = s.banded_rows.shape
+    # Every equality and inequality row is either banded or in the border, exactly once.
+    m = fn.me + fn.mi
+    rows = np.concatenate([np.asarray(s.banded_rows).ravel(), np.asarray(s.border_rows)])
+    rows = rows[rows < m]
+    assert sorted(rows.tolist()) == list(range(m))
+
+
+def test_structured_solves_match_dense(vlm1_jacobian):
+    fn, jac = vlm1_jacobian
+    m = jac.shape[0]
+    # Hold a few variables (a state, a global column, a slack) as ESGRA's active set would.
+    free = jnp.ones(jac.shape[1], bool).at[jnp.array([3, 40, jac.shape[1] - 1])].set(False)
+    structured = _factorize(jac, free, 1e-14, fn.structure)
+    dense = _factorize(jac, free, 1e-14, None)
+    af = np.asarray(jac * free)
+    scale = np.asarray(structured.scale)
+    scaled = scale[:, None] * (af @ af.T) * scale[None, :] + 1e-14 * np.eye(m)
+    x = np.random.default_rng(0).standard_normal((m, 3))
+    b = (scaled @ x) / scale[:, None]  # so that M^{-1} b = scale * x
+    y = np.asarray(structured.solve(jnp.asarray(b)))
+    y_dense = np.asarray(dense.solve(jnp.asarray(b)))
+    bs = b * scale[:, None]
+
+    def residual(sol):
+        return np.linalg.norm(scaled @ (sol / scale[:, None]) - bs) / np.linalg.norm(bs)
+
+    resid, resid_dense = residual(y), residual(y_dense)
+    assert resid < 1e-12
+    assert resid < 10 * resid_dense + 1e-15
+    # The rank-one update (releasing a held variable) through both.
+    a = jac[:, 3]
+    _, u = structured.add_column_solve(a, jnp.asarray(b[:, 0]))
+    _, u_dense = dense.add_column_solve(a, jnp.asarray(b[:, 0]))
+    a1 = np.asarray(jac * free.at[3].set(True))
+    M1 = a1 @ a1.T + 1e-14 * np.diag(1.0 / scale**2)
+    # M1 is nearly singular at the guess (condition ~1e14), so the solutions are compared by residual.
+    for sol in (u, u_dense):
+        assert np.linalg.norm(M1 @ np.asarray(sol) - b[:, 0]) <= 1e-9 * np.linalg.norm(b[:, 0])
+
+
+def test_non_tridiagonal_pattern_is_refused():
+    # Row 0 and row 8 share column 0 but fall in blocks two apart: no block-tridiagonal structure.
+    rows = [np.array([0, 1])] + [np.array([i, i + 1]) for i in range(1, 8)] + [np.array([0, 9])]
+    assert gram_structure(rows, [1] * 9, 12, 10, np.array([], int), np.array([], int), target_block=1) is None
+    # The same rows without the long-range coupling are accepted.
+    rows[-1] = np.array([8, 9])
+    s = gram_structure(rows, [1] * 9, 12, 10, np.array([], int), np.array([], int), target_block=1)
+    assert s is not None and s.banded_rows.shape == (9, 1)
+
+
+def test_structured_and_dense_esgra_agree():
+    tp = transcribe(vlm1_problem("nominal"), vlm1_transcription("collocation", 4))
+    z0 = tp.guess()
+    a = minimize(tp.nlp, z0, solver=ESGRA(eps_q=1e-8))
+    b = minimize(tp.nlp, z0, solver=ESGRA(eps_q=1e-8, structured=False))
+    assert bool(a.success) and bool(b.success)
+    np.testing.assert_allclose(float(a.objective), float(b.objective), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-6)
