@@ -6,17 +6,18 @@ Each kernel is compiled on its own (AOT) and timed warm (median of --repeats cal
 * ineq: one evaluation of the inequalities;
 * gradient: jax.grad of the objective;
 * eq_jac: one structured Jacobian (coloured forward mode for the defects plus the boundary rows);
-* gram: A A^T of the slack-augmented Jacobian A (m x (n + m_i)), the matrix ESGRA factorises;
-* cholesky: the dense Cholesky factor of the (Jacobi-scaled) m x m Gram matrix;
-* cho_solve: one solve with that factor.
+* factorize: ESGRA's factorisation of the Jacobi-scaled A_F A_F^T (A: the slack-augmented Jacobian,
+  m x (n + m_i)), by the Jacobian's block structure (stagejax.nlp._gram) or, with --dense, densely
+  (Gram product and Cholesky); both are printed, the one the solve uses is modelled;
+* solve: one solve with that factorisation.
 
 Then one solve gives the counts (Solution.iterations, restoration_steps, jacobian_evaluations), and the
-estimate is: Jacobian evaluations x (eq_jac + ineq_jac + gram + cholesky) + restoration steps x
-(eq + ineq + cho_solve) + cycles x (gradient + 2 cho_solve), next to the measured warm solve time; the
+estimate is: Jacobian evaluations x (eq_jac + ineq_jac + factorize) + restoration steps x
+(eq + ineq + solve) + cycles x (gradient + 4 solves), next to the measured warm solve time; the
 difference is what the estimate does not model (the trial steps' objective and constraint evaluations of
 the step-size rule, the bound bookkeeping, the while-loop overhead).
 
-Run:  python benchmarks/profile_cycle.py --scenario 1 --segments 10
+Run:  python benchmarks/profile_cycle.py --scenario 1 --segments 20 [--dense]
 """
 
 from __future__ import annotations
@@ -50,24 +51,17 @@ def kernels(tp, z, repeats):
     import equinox as eqx
     import jax
     import jax.numpy as jnp
-    import jax.scipy.linalg as jsl
+
+    from stagejax.nlp._esgra import _factorize, _Functions
 
     me, mi, n = tp.num_eq, tp.num_ineq, z.shape[0]
-
-    def augmented(tp, z):
-        je = tp.eq_jac(z)
-        top = jnp.concatenate([je, jnp.zeros((me, mi))], axis=1)
-        if not mi:
-            return top
-        bottom = jnp.concatenate([tp.ineq_jac(z), jnp.eye(mi)], axis=1)
-        return jnp.concatenate([top, bottom], axis=0)
-
-    A = eqx.filter_jit(augmented)(tp, z)
-    gram = A @ A.T
-    d = 1.0 / jnp.sqrt(jnp.diagonal(gram))
-    scaled = d[:, None] * gram * d[None, :] + 1e-14 * jnp.eye(gram.shape[0])
-    chol = jnp.linalg.cholesky(scaled)
-    b = jnp.ones(gram.shape[0])
+    fn = _Functions(tp.nlp, n, me, mi, z.dtype)
+    za = jnp.concatenate([z, jnp.maximum(-fn.ineq(z), 0.0)])
+    A = eqx.filter_jit(fn.jacobian)(za)
+    free = jnp.ones(A.shape[1], bool)
+    b = jnp.ones(A.shape[0])
+    structured = _factorize(A, free, 1e-14, fn.structure)
+    dense = _factorize(A, free, 1e-14, None)
 
     fns = {
         "eq": (lambda tp, z: tp.eq(z), (tp, z)),
@@ -75,15 +69,23 @@ def kernels(tp, z, repeats):
         "gradient": (lambda tp, z: jax.grad(tp.objective)(z), (tp, z)),
         "eq_jac": (lambda tp, z: tp.eq_jac(z), (tp, z)),
         "ineq_jac": (lambda tp, z: tp.ineq_jac(z), (tp, z)),
-        "gram": (lambda A: A @ A.T, (A,)),
-        "cholesky": (jnp.linalg.cholesky, (scaled,)),
-        "cho_solve": (lambda c, b: jsl.cho_solve((c, True), b), (chol, b)),
+        "factorize_structured": (lambda A, f: _factorize(A, f, 1e-14, fn.structure), (A, free)),
+        "factorize_dense": (lambda A, f: _factorize(A, f, 1e-14, None), (A, free)),
+        "solve_structured": (lambda f, b: f.solve(b), (structured, b)),
+        "solve_dense": (lambda f, b: f.solve(b), (dense, b)),
     }
+    if fn.structure is None:
+        for name in ("factorize_structured", "solve_structured"):
+            del fns[name]
     out = {}
-    for name, (fn, args) in fns.items():
-        compiled = eqx.filter_jit(fn).lower(*args).compile()
+    for name, (f, args) in fns.items():
+        compiled = eqx.filter_jit(f).lower(*args).compile()
         out[name] = _timed(compiled, args, repeats)
-    sizes = {"n": int(n), "m_eq": int(me), "m_ineq": int(mi), "gram": int(gram.shape[0])}
+    sizes = {"n": int(n), "m_eq": int(me), "m_ineq": int(mi), "gram": int(A.shape[0])}
+    if fn.structure is not None:
+        sizes["blocks"] = list(fn.structure.banded_rows.shape)
+        sizes["global_cols"] = int(fn.structure.global_cols.shape[0])
+        sizes["border_rows"] = int(fn.structure.border_rows.shape[0])
     return out, sizes
 
 
@@ -95,6 +97,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=20, help="calls per kernel timing (median)")
     ap.add_argument("--solve-repeats", type=int, default=2, help="warm solves (median)")
     ap.add_argument("--cpus", type=int, default=2)
+    ap.add_argument("--dense", action="store_true", help="solve with ESGRA(structured=False)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     cpus = vlm1_solve.pin_cpus(args.cpus)
@@ -103,7 +106,9 @@ def main(argv=None):
 
     segments = DEFAULT_SEGMENTS if args.segments is None else args.segments
     info = vlm1_solve.header(cpus)
-    prep = vlm1_solve.prepare(args.scenario, args.transcription, segments)
+    from stagejax.nlp import ESGRA
+
+    prep = vlm1_solve.prepare(args.scenario, args.transcription, segments, ESGRA(structured=not args.dense))
     result, times = vlm1_solve.time_solves(prep, args.solve_repeats)
     rec = vlm1_solve.summarize(prep, result, times)
     # Kernels are timed at the optimum (a representative feasible point; the guess would do as well).
@@ -111,19 +116,27 @@ def main(argv=None):
 
     cycles = max(rec["cycles"], 1)
     jac, rest = rec["jacobian_evaluations"], rec["restoration_steps"]
+    kind = "dense" if args.dense or "solve_structured" not in t else "structured"
+    factorize, solve = t[f"factorize_{kind}"], t[f"solve_{kind}"]
     parts = {
-        "Jacobian + factorisation": jac * (t["eq_jac"] + t["ineq_jac"] + t["gram"] + t["cholesky"]),
-        "restoration corrections": rest * (t["eq"] + t["ineq"] + t["cho_solve"]),
-        "gradient phase (grad f, 2 solves)": rec["cycles"] * (t["gradient"] + 2 * t["cho_solve"]),
+        f"Jacobian + factorisation ({kind})": jac * (t["eq_jac"] + t["ineq_jac"] + factorize),
+        "restoration corrections": rest * (t["eq"] + t["ineq"] + solve),
+        "gradient phase (grad f, 4 solves)": rec["cycles"] * (t["gradient"] + 4 * solve),
     }
     modelled = sum(parts.values())
     print(
         f"\nscenario {args.scenario}, {args.transcription}, {segments} segments/phase: n = {sizes['n']}, "
         f"m_eq = {sizes['m_eq']}, m_ineq = {sizes['m_ineq']}, Gram {sizes['gram']} x {sizes['gram']}"
     )
-    print(f"{'kernel':<12} {'warm ms':>9}")
+    if "blocks" in sizes:
+        nb, bs = sizes["blocks"]
+        print(
+            f"structure: {nb} blocks of {bs} rows, {sizes['global_cols']} global columns, "
+            f"{sizes['border_rows']} border rows"
+        )
+    print(f"{'kernel':<20} {'warm ms':>9}")
     for name, value in t.items():
-        print(f"{name:<12} {1e3 * value:>9.3f}")
+        print(f"{name:<20} {1e3 * value:>9.3f}")
     print(
         f"\nsolve: compile {rec['compile_s']:.1f} s, warm {rec['solve_s']:.3f} s (median of "
         f"{args.solve_repeats}), {rec['cycles']} cycles, {rest} restoration steps, {jac} Jacobian "
