@@ -11,7 +11,7 @@ import pytest
 
 from stagejax.nlp import ESGRA, minimize
 from stagejax.nlp._esgra import _factorize, _Functions
-from stagejax.nlp._gram import gram_structure
+from stagejax.nlp._gram import gram_structure, structured_gram
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
 from stagejax.transcription import transcribe
 
@@ -88,3 +88,23 @@ def test_structured_and_dense_esgra_agree():
     assert bool(a.success) and bool(b.success)
     np.testing.assert_allclose(float(a.objective), float(b.objective), rtol=1e-9)
     np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-6)
+
+
+@pytest.mark.parametrize("num_rows", [12, 9], ids=["border", "no-border"])
+@pytest.mark.parametrize("glob", [[], [10, 11]], ids=["no-globals", "globals"])
+def test_small_patterns_against_numpy(num_rows, glob):
+    # A chain of 9 rows (row i on columns i, i + 1, plus the global columns), then dense border rows.
+    rng = np.random.default_rng(1)
+    N = 15
+    rows = [np.array([i, i + 1, *glob]) for i in range(9)]
+    s = gram_structure(rows, [1] * 9, num_rows, N, np.array(glob, int), np.arange(N), target_block=1)
+    assert s is not None
+    A = np.zeros((num_rows, N))
+    for i, c in enumerate(rows):
+        A[i, c] = rng.standard_normal(len(c))
+    A[9:] = rng.standard_normal((num_rows - 9, N))
+    b = rng.standard_normal((num_rows, 2))
+    y = np.asarray(structured_gram(jnp.asarray(A), s, 1e-14).solve(jnp.asarray(b)))
+    np.testing.assert_allclose(
+        y, np.linalg.solve(A @ A.T + 1e-14 * np.eye(num_rows), b), rtol=1e-9, atol=1e-12
+    )

@@ -404,8 +404,9 @@ def _gradient_phase(fn, opts: ESGRA, z, jac, factor0, lb, ub, previous: _Gradien
         # Both taken in the current tangent space: the metric acts on tangent directions only, and the
         # restoration's normal correction would otherwise pollute the curvature pairs.
         def tangent(v):  # v: (N,) or (N, q)
-            fv = v * (free[:, None] if v.ndim == 2 else free)
-            return fv - (free[:, None] if v.ndim == 2 else free) * (jac.T @ factor.solve(jac @ fv))
+            mask = free[:, None] if v.ndim == 2 else free
+            fv = v * mask
+            return fv - mask * (jac.T @ factor.solve(jac @ fv))
 
         raw_change = grad + jac.T @ lam - previous.objective_gradient - previous.jac.T @ lam
         pair = tangent(jnp.stack([z - previous.point, raw_change], axis=1))
@@ -478,8 +479,8 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
     for the rest of this restoration. The Jacobian stays frozen while P falls at least by
     `jacobian_refresh` per step. The restoration fails when P has not fallen below `stall_ratio` P in
     `stall_limit` consecutive iterations, when P cannot be decreased even with a fresh Jacobian, or after
-    `max_steps` iterations. A restoration that succeeds ends with the Jacobian (and its factor over the
-    restoration's free set) evaluated at its final point, which the next gradient phase uses.
+    `max_steps` iterations. A restoration that succeeds ends with the Jacobian evaluated at its final point
+    and factorised over the variables not at a bound there, which the next gradient phase uses.
 
     The loop holds the only constraint evaluation and the only Jacobian evaluation of the restoration (its
     first iteration evaluates g(z), its last re-linearises at the solution), so that each is compiled once.
@@ -506,11 +507,11 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
         relinearising = s.refresh & s.evaluated
         # Converged already: this iteration only re-linearises at the solution, for the gradient phase.
         finishing = s.evaluated & (s.P <= opts.eps_p)
+        lo, hi = _at_bounds(s.z, lb, ub)
 
         def relinearise():
             new_jac = fn.jacobian(s.z)
             # At the solution: factorised over the variables not at a bound, for the gradient phase.
-            lo, hi = _at_bounds(s.z, lb, ub)
             free = jnp.where(finishing, ~(lo | hi), s.free)
             return new_jac, _factorize(new_jac, free, opts.ridge, fn.structure)
 
@@ -519,7 +520,6 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
         stepping = s.evaluated & ~finishing
         dz = jnp.where(stepping, -(jac.T @ factor.solve(s.g)) * s.free, 0.0)
 
-        lo, hi = _at_bounds(s.z, lb, ub)
         block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
         blocked = jnp.any(block)
         t_max, j, bound_j = _max_step(s.z, dz, lb, ub, s.free)

@@ -137,7 +137,7 @@ def gram_structure(
 
 def _btd_cholesky(D, E):
     """(Li, Ls) of the block-tridiagonal SPD matrix with diagonal blocks D (nb, b, b) and blocks
-    E[k] = B[k, k - 1] (nb, b, b; E[0] unused)."""
+    E[k] = B[k, k - 1] (nb, b, b; E[0] = 0)."""
     b = D.shape[1]
     eye = jnp.eye(b, dtype=D.dtype)
 
@@ -148,7 +148,6 @@ def _btd_cholesky(D, E):
         Lk_inv = jsl.solve_triangular(Lk, eye, lower=True)
         return Lk_inv, (Lk_inv, Ls)
 
-    E = E.at[0].set(0.0)
     _, (Li, Ls) = lax.scan(step, eye, (D, E))
     return Li, Ls
 
@@ -174,6 +173,15 @@ def _btd_solve(Li, Ls, r):
     return x
 
 
+def _m11_solve(Li, Ls, g1, w, c_chol, v):
+    """M_11^{-1} v = B^{-1} v - W C^{-1} G^T B^{-1} v for v of shape (nb * b, q)."""
+    nb, b = Li.shape[:2]
+    x = _btd_solve(Li, Ls, v.reshape(nb, b, -1)).reshape(nb * b, -1)
+    if g1.shape[1] == 0:
+        return x
+    return x - w @ jsl.cho_solve((c_chol, True), g1.T @ x)
+
+
 class StructuredGram(eqx.Module):
     """Solver for (A A^T + ridge I) y = r by the block structure (see the module docstring)."""
 
@@ -181,33 +189,28 @@ class StructuredGram(eqx.Module):
     border_rows: Array
     Li: Array  # (nb, b, b) inverses of the diagonal blocks of B's Cholesky factor
     Ls: Array  # (nb, b, b) its sub-diagonal blocks
-    g1: Array  # (m_1 padded, k) global part of the banded rows
+    g1: Array  # (nb * b, k) global part of the banded rows
     w: Array  # (nb * b, k) B^{-1} G
     c_chol: Array  # Cholesky of I + G^T B^{-1} G
     m12: Array  # (nb * b, r_2)
     x12: Array  # (nb * b, r_2) M_11^{-1} M_12
     s_chol: Array  # Cholesky of the border Schur complement
 
-    def _m11_solve(self, v):
-        nb, b = self.banded_rows.shape
-        x = _btd_solve(self.Li, self.Ls, v.reshape(nb, b, -1)).reshape(nb * b, -1)
-        t = jsl.cho_solve((self.c_chol, True), self.g1.T @ x) if self.g1.shape[1] else 0.0
-        return x - self.w @ t if self.g1.shape[1] else x
-
     def solve(self, r):
         """M^{-1} r for r of shape (m,) or (m, q)."""
         vector = r.ndim == 1
         r = r[:, None] if vector else r
-        m, q = r.shape
+        # Padding slots (index m) read zeros and are dropped on the way back.
         flat = self.banded_rows.reshape(-1)
-        r1 = jnp.concatenate([r, jnp.zeros((1, q), r.dtype)])[flat]
-        t = self._m11_solve(r1)
+        t = _m11_solve(
+            self.Li, self.Ls, self.g1, self.w, self.c_chol, r.at[flat].get(mode="fill", fill_value=0)
+        )
+        y = jnp.zeros_like(r)
         if self.border_rows.shape[0]:
             y2 = jsl.cho_solve((self.s_chol, True), r[self.border_rows] - self.m12.T @ t)
             t = t - self.x12 @ y2
-        y = jnp.zeros((m + 1, q), r.dtype).at[flat].set(t)[:m]
-        if self.border_rows.shape[0]:
             y = y.at[self.border_rows].set(y2)
+        y = y.at[flat].set(t, mode="drop")
         return y[:, 0] if vector else y
 
 
@@ -222,51 +225,35 @@ def structured_gram(a, structure: GramStructure, ridge) -> StructuredGram:
     rows = structure.banded_rows
     nb, b = rows.shape
     flat = rows.reshape(-1)
-    # One zero row and one zero column pad the index arrays.
-    ap = jnp.zeros((m + 1, N + 1), dtype).at[:m, :N].set(a)
+
+    def take(r, c):  # a[r, c] with the padding indices (row m, column N) reading zeros
+        return a.at[r, c].get(mode="fill", fill_value=0)
+
     pad = (flat == m).astype(dtype)
     cols = structure.global_cols
-    g1 = ap[flat[:, None], cols[None, :]]
+    g1 = take(flat[:, None], cols[None, :])
     # Each block's rows on its own local columns, and on the previous block's (all they share with it).
     bc = structure.block_cols
-    own = ap[rows[:, :, None], bc[:, None, :]]  # (nb, b, w)
-    prev = ap[rows[1:, :, None], bc[:-1, None, :]]
+    own = take(rows[:, :, None], bc[:, None, :])  # (nb, b, w)
+    prev = take(rows[1:, :, None], bc[:-1, None, :])
     D = jnp.einsum("kiw,kjw->kij", own, own)
     D = D + (ridge + pad.reshape(nb, b))[:, :, None] * jnp.eye(b, dtype=dtype)
     E = jnp.einsum("kiw,kjw->kij", prev, own[:-1])
     E = jnp.concatenate([jnp.zeros((1, b, b), dtype), E])
     Li, Ls = _btd_cholesky(D, E)
     k = cols.shape[0]
-    if k:
-        w = _btd_solve(Li, Ls, g1.reshape(nb, b, k)).reshape(nb * b, k)
-        c_chol = jnp.linalg.cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
-    else:
-        w = jnp.zeros((nb * b, 0), dtype)
-        c_chol = jnp.zeros((0, 0), dtype)
+    w = _btd_solve(Li, Ls, g1.reshape(nb, b, k)).reshape(nb * b, k)
+    c_chol = jnp.linalg.cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
     border = structure.border_rows
     r2 = border.shape[0]
-    partial = StructuredGram(
-        rows,
-        border,
-        Li,
-        Ls,
-        g1,
-        w,
-        c_chol,
-        jnp.zeros((nb * b, r2), dtype),
-        jnp.zeros((nb * b, r2), dtype),
-        jnp.zeros((r2, r2), dtype),
-    )
-    if r2:
-        a2 = a[border]
-        # Banded and border rows share only the border's columns (slack columns are the border's alone).
-        shared = structure.border_cols
-        m12 = ap[flat[:, None], shared[None, :]] @ a2[:, shared].T
-        x12 = partial._m11_solve(m12)
-        schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - m12.T @ x12
-        s_chol = jnp.linalg.cholesky(0.5 * (schur + schur.T))
-        partial = eqx.tree_at(lambda s: (s.m12, s.x12, s.s_chol), partial, (m12, x12, s_chol))
-    return partial
+    a2 = a[border]
+    # Banded and border rows share only the border's columns (slack columns are the border's alone).
+    shared = structure.border_cols
+    m12 = take(flat[:, None], shared[None, :]) @ a2[:, shared].T
+    x12 = _m11_solve(Li, Ls, g1, w, c_chol, m12)
+    schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - m12.T @ x12
+    s_chol = jnp.linalg.cholesky(0.5 * (schur + schur.T))
+    return StructuredGram(rows, border, Li, Ls, g1, w, c_chol, m12, x12, s_chol)
 
 
 def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructure:
