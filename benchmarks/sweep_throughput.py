@@ -5,8 +5,10 @@
 For each batch size B the same B cases (a random spread of r2 and ms02 around the nominal, all warm-started
 from the nominal optimum) are solved once by the vmapped, jitted batch function and once by a loop of the
 jitted single-case function; both are compiled ahead of time (compile times reported separately) and timed
-warm with `block_until_ready`. Under vmap, a batch runs as many ESGRA cycles as its slowest case, so the
-ratio reflects both the vectorisation gain and that imbalance; the cycle spread is printed too.
+warm with `block_until_ready`. `--batch-factorisation dense` / `--loop-factorisation dense` solve the
+batch / the single cases with ESGRA(structured=False) (dense Cholesky of A A^T). Under vmap, a batch
+runs as many ESGRA cycles as its slowest case, so the ratio reflects both the vectorisation gain and that
+imbalance; the cycle spread is printed too.
 """
 
 from __future__ import annotations
@@ -32,9 +34,21 @@ def main(argv=None):
     parser.add_argument("--segments", type=int, default=4)
     parser.add_argument("--scenario", default="2")
     parser.add_argument("--seed", type=int, default=0)
+    choices = ("structured", "dense")
+    parser.add_argument(
+        "--batch-factorisation",
+        default="structured",
+        choices=choices,
+        help="ESGRA(structured=...) of the batch",
+    )
+    parser.add_argument(
+        "--loop-factorisation", default="structured", choices=choices, help="... of the single solves"
+    )
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
-    solver = ESGRA()
+    batch_solver = ESGRA(structured=args.batch_factorisation == "structured")
+    solver = ESGRA(structured=args.loop_factorisation == "structured")
+    print(f"factorisation: batch {args.batch_factorisation}, loop {args.loop_factorisation}")
     print(f"devices: {jax.devices()}; VLM-1 scenario {args.scenario}, {args.segments} segments per phase")
 
     t = time.perf_counter()
@@ -59,7 +73,7 @@ def main(argv=None):
         cases = np.column_stack([rng.uniform(0.126, 0.146, size), rng.uniform(343.0, 423.0, size)])
         values = stack_values([values_for(base, names, jnp.asarray(c)) for c in cases])
         z0 = jnp.tile(z_start, (size, 1))
-        run_batch, compile_s = compile_batch(tp, values, z0, solver)
+        run_batch, compile_s = compile_batch(tp, values, z0, batch_solver)
         t = time.perf_counter()
         batched = run_batch(values, z0)
         jax.block_until_ready(batched.z)
