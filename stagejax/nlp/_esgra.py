@@ -14,11 +14,12 @@ nested loops for the trial steps of a cycle, the restoration iterations and the 
 so the solve is jittable and vmappable over batches of NLPs whose callables are PyTrees.
 
 Compile time is dominated by the copies of the constraint function and its Jacobian that the program
-holds (each a full copy of the dynamics), so each appears in as few places as possible: the constraints
-in the restoration loop and in the step-size interpolation, the Jacobian only in the restoration loop
-(which ends by re-linearising at its solution for the next gradient phase).
+holds (each a full copy of the dynamics), so each appears once, in the restoration loop: its first
+iteration evaluates the constraints at its start (the step rule's trial points are restorations that stop
+there), its last re-linearises at its solution for the next gradient phase.
 """
 
+import functools
 from collections.abc import Callable
 from typing import Literal
 
@@ -30,6 +31,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array
 
+from ._compile import compiler_options
 from ._gram import GramStructure, StructuredGram, augment, structured_gram
 from ._nlp import NLP
 from ._solution import History, Multipliers, Solution, Status
@@ -471,7 +473,7 @@ class _Restoration(eqx.Module):
     ok: Array
 
 
-def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, stall_ratio):
+def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, stall_ratio, probe):
     """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from z.
 
     beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
@@ -482,8 +484,9 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
     `max_steps` iterations. A restoration that succeeds ends with the Jacobian evaluated at its final point
     and factorised over the variables not at a bound there, which the next gradient phase uses.
 
-    The loop holds the only constraint evaluation and the only Jacobian evaluation of the restoration (its
+    The loop holds the only constraint evaluation and the only Jacobian evaluation of the solver (its
     first iteration evaluates g(z), its last re-linearises at the solution), so that each is compiled once.
+    With `probe` it stops after that first evaluation: the step rule's trial points are evaluated here.
     """
     m = jac.shape[0]
     state = _Restoration(
@@ -578,7 +581,8 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
             steps=steps,
             stall=stall,
             jacobian_evaluations=s.jacobian_evaluations + relinearising.astype(s.steps.dtype),
-            done=jnp.where(converged, new_fresh, failed | (steps >= max_steps) | ~jnp.isfinite(new_P)),
+            done=probe
+            | jnp.where(converged, new_fresh, failed | (steps >= max_steps) | ~jnp.isfinite(new_P)),
             ok=converged & new_fresh,
         )
 
@@ -694,8 +698,8 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
     )
 
 
-def _step_size(fn, opts: ESGRA, s: _State, lb, ub):
-    """Trial step size of the gradient phase and the move it defines (sgra.md, "Step size")."""
+def _step_size(opts: ESGRA, s: _State, lb, ub):
+    """First trial step size of the gradient phase and the move it defines (sgra.md, "Step size")."""
     gp = s.gradient
     t_max, j, bound_j = _max_step(s.z, -gp.direction, lb, ub, gp.free)
 
@@ -707,29 +711,29 @@ def _step_size(fn, opts: ESGRA, s: _State, lb, ub):
     alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
     alpha = jnp.where(gp.newton, 1.0, alpha)
     alpha = jnp.minimum(alpha, t_max)
-    if opts.step_rule == "quadratic":
-        # F = f + lambda^T g with lambda frozen and no restoration inside the search.
-        F0 = s.f + jnp.dot(gp.lam, s.g)
-
-        def interpolate(_, alpha):
-            y = move(alpha)
-            Ft = fn.objective(y) + jnp.dot(gp.lam, fn.constraints(y))
-            curvature = Ft - F0 - gp.slope * alpha
-            new = jnp.where(curvature > 0, -gp.slope * alpha**2 / (2 * curvature), 4.0 * alpha)
-            new = jnp.clip(new, 0.1 * alpha, 10.0 * alpha)
-            new = jnp.where(jnp.isfinite(Ft), new, 0.1 * alpha)
-            return jnp.minimum(new, t_max)
-
-        alpha = lax.fori_loop(0, 2, interpolate, alpha)
     # The first restoration is a cycle with a zero step.
-    return jnp.where(s.initial, 0.0, alpha), move
+    return jnp.where(s.initial, 0.0, alpha), t_max, move
+
+
+def _interpolated(gp: _Gradient, F0, Ft, alpha, t_max):
+    """The minimiser of the quadratic through F(0), F'(0) and F(alpha), kept within [0.1, 10] alpha."""
+    curvature = Ft - F0 - gp.slope * alpha
+    new = jnp.where(curvature > 0, -gp.slope * alpha**2 / (2 * curvature), 4.0 * alpha)
+    new = jnp.clip(new, 0.1 * alpha, 10.0 * alpha)
+    new = jnp.where(jnp.isfinite(Ft), new, 0.1 * alpha)
+    return jnp.minimum(new, t_max)
 
 
 def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     """One gradient cycle: step size, trial step, restoration, acceptance, new gradient phase."""
     gp = s.gradient
-    alpha0, move = _step_size(fn, opts, s, lb, ub)
+    alpha0, t_max, move = _step_size(opts, s, lb, ub)
     F_old = s.f + jnp.dot(gp.lam, s.g)
+    # The quadratic step rule first evaluates F = f + lambda^T g (lambda frozen) at two trial steps, each
+    # the minimiser of the quadratic fitted to the previous one; these probes go through the restoration's
+    # own constraint evaluation (a restoration that stops after evaluating g), so that the program holds
+    # one copy of the constraints.
+    probes = jnp.where(s.initial | (opts.step_rule != "quadratic"), 0, 2)
     max_steps = jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps)
     max_tries = jnp.where(s.initial, 1, opts.max_restorations)
     # Inside a cycle a restoration that does not halve P is crawling and the step is better halved
@@ -739,17 +743,33 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
 
     def attempt(c):
         tries, alpha, _, _, z, g, P, jac, factor, steps, jevals = c
+        probe = tries < probes
         rs = _restore(
-            fn, opts, lb, ub, move(alpha), gp.jac, gp.factor, gp.free, s.initial, max_steps, stall_ratio
+            fn,
+            opts,
+            lb,
+            ub,
+            move(alpha),
+            gp.jac,
+            gp.factor,
+            gp.free,
+            s.initial,
+            max_steps,
+            stall_ratio,
+            probe,
         )
         # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
         # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
         # large as the decrease, so an f test would accept steps that only trade feasibility (sgra.md).
+        # For a probe, F_new is F at the unrestored trial point.
         F_new = fn.objective(rs.z) + jnp.dot(gp.lam, rs.g)
-        ok = rs.ok & jnp.isfinite(F_new) & (s.initial | (F_new < F_old))
+        ok = ~probe & rs.ok & jnp.isfinite(F_new) & (s.initial | (F_new < F_old))
+        next_alpha = jnp.where(
+            probe, _interpolated(gp, F_old, F_new, alpha, t_max), jnp.where(ok, alpha, 0.5 * alpha)
+        )
         return (
             tries + 1,
-            jnp.where(ok, alpha, 0.5 * alpha),
+            next_alpha,
             ok,
             rs.ok,
             rs.z,
@@ -765,8 +785,9 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     no = jnp.asarray(False)
     carry = (zero, alpha0, no, no, s.z, s.g, s.P, gp.jac, gp.factor, zero, zero)
     tries, alpha, accepted, restored, z, g, P, jac, factor, steps, jevals = lax.while_loop(
-        lambda c: ~c[2] & (c[0] < max_tries), attempt, carry
+        lambda c: ~c[2] & (c[0] < probes + max_tries), attempt, carry
     )
+    tries = tries - probes
     # A failed first restoration reports where it got to (the guess itself has never been evaluated).
     moved = accepted | s.initial
     z = jnp.where(moved, z, s.z)
@@ -872,7 +893,6 @@ def _postprocess(fn, s: _State, lb, ub) -> Solution:
     )
 
 
-@eqx.filter_jit
 def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     dtype = x0.dtype
     fn = _Functions(nlp, n, me, mi, dtype, solver.structured)
@@ -883,6 +903,12 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     state = _init(fn, solver, x0, lb, ub)
     state = lax.while_loop(lambda s: ~s.done, lambda s: _step(fn, solver, lb, ub, s), state)
     return _postprocess(fn, state, lb, ub)
+
+
+@functools.cache
+def _jitted_solve(options: tuple) -> Callable:
+    # Built on first use, with the compiler options of the backend then in use (_compile.py).
+    return eqx.filter_jit(_solve, compiler_options=dict(options) or None)
 
 
 def _output_shape(name: str, func: Callable | None, x0, expected_ndim: int) -> tuple[int, ...]:
@@ -957,7 +983,10 @@ def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> S
         if not isinstance(lower, jax.core.Tracer) and not isinstance(upper, jax.core.Tracer):
             if np.any(np.asarray(lower) > np.asarray(upper)):
                 raise ValueError("NLP.lower must not exceed NLP.upper: the bounds are empty.")
-    sol = _solve(nlp, x0, solver, n, me, mi)
+    # Compiler options belong to the outermost jit: only a call at top level (no traced input) sets them.
+    traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((nlp, x0)))
+    options = () if traced else tuple(sorted((compiler_options() or {}).items()))
+    sol = _jitted_solve(options)(nlp, x0, solver, n, me, mi)
     if throw:
         # Thread the check through every output, so that it runs whichever field a jitted caller uses.
         sol = sol.status.error_if(sol, ~sol.success)
