@@ -50,7 +50,7 @@ def prepare(scenario: str, transcription: str, segments: int, solver=None):
     import equinox as eqx
     import jax
 
-    from stagejax.nlp import ESGRA, aot_compile
+    from stagejax.nlp import ESGRA
     from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
     from stagejax.transcription import transcribe
 
@@ -61,7 +61,7 @@ def prepare(scenario: str, transcription: str, segments: int, solver=None):
     guess_s = time.perf_counter() - t
     nlp = tp.nlp
     t = time.perf_counter()
-    compiled = aot_compile(eqx.filter_jit(_run), nlp, z0, solver)
+    compiled = eqx.filter_jit(_run).lower(nlp, z0, solver).compile()
     compile_s = time.perf_counter() - t
     return {
         "tp": tp,

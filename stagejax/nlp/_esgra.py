@@ -19,7 +19,6 @@ iteration evaluates the constraints at its start (the step rule's trial points a
 there), its last re-linearises at its solution for the next gradient phase.
 """
 
-import functools
 from collections.abc import Callable
 from typing import Literal
 
@@ -31,7 +30,6 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array
 
-from ._compile import compiler_options
 from ._gram import GramStructure, StructuredGram, augment, structured_gram
 from ._nlp import NLP
 from ._solution import History, Multipliers, Solution, Status
@@ -84,6 +82,11 @@ class ESGRA(eqx.Module):
             tridiagonal defect rows, a few global columns, a short border of other rows) instead of
             densely; ignored when the NLP supplies none. Same linear algebra, O(m) instead of O(m^3).
         verbose: print one line per cycle with `jax.debug.print`.
+        batch_axis: the name of the `vmap` axis when the solve runs vmapped with `axis_name=batch_axis`
+            (`stagejax.sweep` sets it). Under vmap a branch on a per-case condition becomes a select
+            that computes both sides for every case; with the axis named, the restoration re-evaluates
+            the Jacobian (and refactorises) only at the iterations where some case of the batch needs it,
+            and each case keeps its own. None (default): an unbatched solve.
 
     Raises:
         ValueError: for an unknown step rule or a non-positive tolerance or count.
@@ -104,6 +107,7 @@ class ESGRA(eqx.Module):
     jacobian_refresh: float = eqx.field(static=True, default=0.25)
     structured: bool = eqx.field(static=True, default=True)
     verbose: bool = eqx.field(static=True, default=False)
+    batch_axis: str | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.step_rule not in ("quadratic", "backtracking"):
@@ -518,7 +522,16 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
             free = jnp.where(finishing, ~(lo | hi), s.free)
             return new_jac, _factorize(new_jac, free, opts.ridge, fn.structure)
 
-        jac, factor = lax.cond(relinearising, relinearise, lambda: (s.jac, s.factor))
+        def keep():
+            return s.jac, s.factor
+
+        if opts.batch_axis is None:
+            jac, factor = lax.cond(relinearising, relinearise, keep)
+        else:
+            # The count over the batch is the same for every case, so this stays a branch under vmap.
+            some = lax.psum(relinearising.astype(jnp.int32), opts.batch_axis) > 0
+            new = lax.cond(some, relinearise, keep)
+            jac, factor = jax.tree.map(lambda a, b: jnp.where(relinearising, a, b), new, keep())
         fresh = s.fresh | relinearising
         stepping = s.evaluated & ~finishing
         dz = jnp.where(stepping, -(jac.T @ factor.solve(s.g)) * s.free, 0.0)
@@ -893,6 +906,7 @@ def _postprocess(fn, s: _State, lb, ub) -> Solution:
     )
 
 
+@eqx.filter_jit
 def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     dtype = x0.dtype
     fn = _Functions(nlp, n, me, mi, dtype, solver.structured)
@@ -903,12 +917,6 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     state = _init(fn, solver, x0, lb, ub)
     state = lax.while_loop(lambda s: ~s.done, lambda s: _step(fn, solver, lb, ub, s), state)
     return _postprocess(fn, state, lb, ub)
-
-
-@functools.cache
-def _jitted_solve(options: tuple) -> Callable:
-    # Built on first use, with the compiler options of the backend then in use (_compile.py).
-    return eqx.filter_jit(_solve, compiler_options=dict(options) or None)
 
 
 def _output_shape(name: str, func: Callable | None, x0, expected_ndim: int) -> tuple[int, ...]:
@@ -983,10 +991,7 @@ def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> S
         if not isinstance(lower, jax.core.Tracer) and not isinstance(upper, jax.core.Tracer):
             if np.any(np.asarray(lower) > np.asarray(upper)):
                 raise ValueError("NLP.lower must not exceed NLP.upper: the bounds are empty.")
-    # Compiler options belong to the outermost jit: only a call at top level (no traced input) sets them.
-    traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((nlp, x0)))
-    options = () if traced else tuple(sorted((compiler_options() or {}).items()))
-    sol = _jitted_solve(options)(nlp, x0, solver, n, me, mi)
+    sol = _solve(nlp, x0, solver, n, me, mi)
     if throw:
         # Thread the check through every output, so that it runs whichever field a jitted caller uses.
         sol = sol.status.error_if(sol, ~sol.success)

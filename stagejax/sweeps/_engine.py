@@ -8,6 +8,7 @@ over a batch (`solve_batch`); the vehicle values are array leaves, so neither re
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import equinox as eqx
@@ -18,7 +19,7 @@ from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._solve import simulate
-from ..nlp import ESGRA, Multipliers, aot_compile, minimize
+from ..nlp import ESGRA, Multipliers, minimize
 from ..physics import orbit_of
 from ._sensitivity import payload_gradient
 from ._values import VehicleValues, find_vehicle, find_vehicle_data, set_vehicle_values
@@ -111,6 +112,8 @@ def _case(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
     )
 
 
+_BATCH_AXIS = "cases"
+
 # Module-level jitted functions: their compile caches are keyed on the transcribed problem's structure
 # and the solver options, so repeated sweeps of one configuration compile once per process.
 solve_case = eqx.filter_jit(_case)
@@ -118,7 +121,9 @@ solve_case = eqx.filter_jit(_case)
 
 @eqx.filter_jit
 def _solve_batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
-    batched = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None))
+    # Naming the batch axis lets ESGRA keep its re-linearisation a branch under vmap (ESGRA.batch_axis).
+    solver = dataclasses.replace(solver, batch_axis=_BATCH_AXIS)
+    batched = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
     if jax.default_backend() == "cpu":
         # jaxlib 0.10.2 can deadlock on batched CPU Choleskys (see _workarounds); GPUs keep cuSOLVER's
         # batched factorisation.
@@ -196,7 +201,7 @@ def compiled(fun, *args):
     if key is not None and key in _COMPILED:
         return _COMPILED[key], 0.0
     t = time.perf_counter()
-    executable = aot_compile(fun, *args)
+    executable = fun.lower(*args).compile()
     seconds = time.perf_counter() - t
     if key is not None:
         _COMPILED[key] = executable
