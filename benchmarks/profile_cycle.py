@@ -52,6 +52,7 @@ def kernels(tp, z, repeats):
     import jax
     import jax.numpy as jnp
 
+    from stagejax.nlp import aot_compile
     from stagejax.nlp._esgra import _factorize, _Functions
 
     me, mi, n = tp.num_eq, tp.num_ineq, z.shape[0]
@@ -79,7 +80,7 @@ def kernels(tp, z, repeats):
             del fns[name]
     out = {}
     for name, (f, args) in fns.items():
-        compiled = eqx.filter_jit(f).lower(*args).compile()
+        compiled = aot_compile(eqx.filter_jit(f), *args)
         out[name] = _timed(compiled, args, repeats)
     sizes = {"n": int(n), "m_eq": int(me), "m_ineq": int(mi), "gram": int(A.shape[0])}
     if fn.structure is not None:

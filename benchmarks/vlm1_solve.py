@@ -50,18 +50,23 @@ def prepare(scenario: str, transcription: str, segments: int, solver=None):
     import equinox as eqx
     import jax
 
-    from stagejax.nlp import ESGRA
+    from stagejax.nlp import ESGRA, aot_compile
     from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
     from stagejax.transcription import transcribe
 
     solver = ESGRA() if solver is None else solver
+    # Every case starts from empty JAX caches: in a process that keeps the caches of earlier compiles,
+    # XLA compiles the same program slower each time (the same scenario-1 collocation solve, four times in
+    # one process: 15.3, 17.2, 20.2, 23.7 s; with the caches cleared in between: 15.9, 16.7, 17.2, 17.0 s).
+    # The callers drop their previous case's executable before preparing the next.
+    jax.clear_caches()
     t = time.perf_counter()
     tp = transcribe(vlm1_problem(scenario), vlm1_transcription(transcription, segments))
     z0 = jax.block_until_ready(tp.guess())
     guess_s = time.perf_counter() - t
     nlp = tp.nlp
     t = time.perf_counter()
-    compiled = eqx.filter_jit(_run).lower(nlp, z0, solver).compile()
+    compiled = aot_compile(eqx.filter_jit(_run), nlp, z0, solver)
     compile_s = time.perf_counter() - t
     return {
         "tp": tp,
@@ -181,6 +186,7 @@ def main(argv=None):
                 f"{rec['status'].split(':')[0]}",
                 flush=True,
             )
+            del prep, result
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": info, "repeats": args.repeats, "records": records}, f, indent=2)

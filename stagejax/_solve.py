@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .nlp import ESGRA, minimize
+from .nlp import ESGRA, aot_compile, minimize
 from .problem import Boundary, PhaseHistory, Problem, simulate_phases
 from .problem._simulate import make_boundary
 from .transcription import HermiteSimpson, Trajectory, TranscribedProblem, transcribe
@@ -93,7 +93,7 @@ def solve(
     z0 = tp.guess() if guess is None else jnp.asarray(guess, dtype=float)
     nlp = tp.nlp
     t = time.perf_counter()
-    compiled = eqx.filter_jit(_run).lower(nlp, z0, solver).compile()
+    compiled = aot_compile(eqx.filter_jit(_run), nlp, z0, solver)
     compile_s = time.perf_counter() - t
     t = time.perf_counter()
     result = compiled(nlp, z0, solver)

@@ -203,6 +203,8 @@ def _cmd_calibrate(args) -> int:
 
 
 def _cmd_report(args) -> int:
+    import jax
+
     from .report import (
         case_figures,
         combined_table,
@@ -216,6 +218,9 @@ def _cmd_report(args) -> int:
     summaries, figures = [], []
     for scenario in SCENARIO_ORDER:
         for transcription in TRANSCRIPTIONS:
+            # The cases share no compiled program, and XLA compiles slower in a process that keeps the
+            # caches of earlier compiles (benchmarks/vlm1_solve.py measures it): each starts from empty ones.
+            jax.clear_caches()
             solution, resim, summary = _solve_case(scenario, transcription, args.segments, data)
             summaries.append(summary)
             figures += case_figures(solution, summary, args.out, resim=resim)

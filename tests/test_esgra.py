@@ -1,5 +1,6 @@
 """Tests of ESGRA against published Hock-Schittkowski optima, scipy SLSQP and the KKT conditions."""
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 from hock_schittkowski import PROBLEMS, problem, shared_nlp, slsqp
 
-from stagejax.nlp import ESGRA, NLP, Status, minimize
+from stagejax.nlp import ESGRA, NLP, Status, compiler_options, minimize
 
 # Q = |grad L|^2 <= 1e-12 leaves |grad L| <= 1e-6, so f is within ~1e-12 of a nondegenerate optimum: far
 # inside the 1e-6 test tolerance, yet above the round-off floor of F on these O(1-100) problems.
@@ -340,6 +341,33 @@ def test_vmap_over_perturbed_problems_equals_loop():
         for m, bad in zip(messages, np.asarray(infeasible), strict=True)
     )
     assert np.all(np.isfinite(np.asarray(sols.x)))
+
+
+def test_named_batch_axis_gives_the_same_batch():
+    # ESGRA(batch_axis=...) only changes how the restoration's re-linearisation is compiled under vmap
+    # (a branch over the batch instead of a per-case select); each case still uses its own Jacobian, so
+    # the cases follow the same iterations as without it, to round-off.
+    radius2 = jnp.linspace(39.0, 41.0, 6)
+    level = jnp.linspace(24.0, 26.0, 6)
+    batch = eqx.filter_vmap(_hs71)(radius2, level)
+    x0 = jnp.broadcast_to(X0_HS71, (6, 4))
+    named = dataclasses.replace(SOLVER, batch_axis="cases")
+    plain = eqx.filter_vmap(lambda n, x: minimize(n, x, SOLVER, throw=False))(batch, x0)
+    sols = eqx.filter_vmap(lambda n, x: minimize(n, x, named, throw=False), axis_name="cases")(batch, x0)
+    assert np.all(np.asarray(sols.success))
+    np.testing.assert_array_equal(np.asarray(sols.iterations), np.asarray(plain.iterations))
+    np.testing.assert_allclose(np.asarray(sols.x), np.asarray(plain.x), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(sols.objective), np.asarray(plain.objective), rtol=1e-12)
+
+
+def test_minimize_inside_jit_on_constants_compiles():
+    # At top level minimize compiles with stagejax's compiler options; inside a caller's jit, even on
+    # untraced data, it must fall back to the caller's options (XLA refuses options on a nested jit).
+    nlp = _hs71(40.0, 25.0)
+    top = minimize(nlp, X0_HS71, SOLVER)
+    inside = jax.jit(lambda: minimize(nlp, X0_HS71, SOLVER).objective)()
+    assert float(inside) == pytest.approx(float(top.objective), rel=1e-12)
+    assert compiler_options() is None or compiler_options()["xla_llvm_disable_expensive_passes"]
 
 
 def test_throw_inside_jit_raises_with_the_status_message():

@@ -1,5 +1,7 @@
 """stagejax.nlp: the NLP container and the ESGRA solver (sequential gradient-restoration, extended)."""
 
+from ._compile import aot_compile as aot_compile
+from ._compile import compiler_options as compiler_options
 from ._esgra import ESGRA as ESGRA
 from ._esgra import minimize as minimize
 from ._nlp import NLP as NLP

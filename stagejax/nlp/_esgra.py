@@ -19,6 +19,7 @@ iteration evaluates the constraints at its start (the step rule's trial points a
 there), its last re-linearises at its solution for the next gradient phase.
 """
 
+import functools
 from collections.abc import Callable
 from typing import Literal
 
@@ -30,6 +31,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array
 
+from ._compile import compiler_options
 from ._gram import GramStructure, StructuredGram, augment, structured_gram
 from ._nlp import NLP
 from ._solution import History, Multipliers, Solution, Status
@@ -125,6 +127,10 @@ class ESGRA(eqx.Module):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"ESGRA({name}={value!r}) must be a positive integer.")
+        if self.batch_axis is not None and not (isinstance(self.batch_axis, str) and self.batch_axis):
+            raise ValueError(
+                f"ESGRA(batch_axis={self.batch_axis!r}) must be None or the name of a vmap axis (a string)."
+            )
         if not isinstance(self.quasi_newton, int) or self.quasi_newton < 0:
             raise ValueError(
                 f"ESGRA(quasi_newton={self.quasi_newton!r}) must be a non-negative integer (0: off)."
@@ -906,7 +912,6 @@ def _postprocess(fn, s: _State, lb, ub) -> Solution:
     )
 
 
-@eqx.filter_jit
 def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     dtype = x0.dtype
     fn = _Functions(nlp, n, me, mi, dtype, solver.structured)
@@ -917,6 +922,12 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     state = _init(fn, solver, x0, lb, ub)
     state = lax.while_loop(lambda s: ~s.done, lambda s: _step(fn, solver, lb, ub, s), state)
     return _postprocess(fn, state, lb, ub)
+
+
+@functools.cache
+def _jitted_solve(options: tuple) -> Callable:
+    # Built on first use, with the compiler options of the backend then in use (_compile.py).
+    return eqx.filter_jit(_solve, compiler_options=dict(options) or None)
 
 
 def _output_shape(name: str, func: Callable | None, x0, expected_ndim: int) -> tuple[int, ...]:
@@ -991,7 +1002,16 @@ def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> S
         if not isinstance(lower, jax.core.Tracer) and not isinstance(upper, jax.core.Tracer):
             if np.any(np.asarray(lower) > np.asarray(upper)):
                 raise ValueError("NLP.lower must not exceed NLP.upper: the bounds are empty.")
-    sol = _solve(nlp, x0, solver, n, me, mi)
+    # Compiler options belong to the outermost jit: only a call at top level (no traced input) sets them;
+    # a call inside a jit on untraced data is told so by JAX and compiles with its caller's options.
+    traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((nlp, x0)))
+    options = () if traced else tuple(sorted((compiler_options() or {}).items()))
+    try:
+        sol = _jitted_solve(options)(nlp, x0, solver, n, me, mi)
+    except ValueError as e:
+        if not options or "compiler_options" not in str(e):
+            raise
+        sol = _jitted_solve(())(nlp, x0, solver, n, me, mi)
     if throw:
         # Thread the check through every output, so that it runs whichever field a jitted caller uses.
         sol = sol.status.error_if(sol, ~sol.success)

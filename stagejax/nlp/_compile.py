@@ -1,0 +1,34 @@
+"""XLA compiler options for the programs stagejax compiles (solves, sweeps).
+
+An ESGRA solve is one large program of small operations: most of its compile time is LLVM code
+generation, and LLVM's expensive optimisation passes buy nothing on operations of a few hundred elements.
+On the CPU stagejax turns them off, and uses XLA's loop emitters rather than its newer fusion emitters.
+Measured on the 2-core development machine (scenario 1 multiple shooting, 20 segments, three fresh
+processes each, alternating): XLA compile 25.6 / 28.7 / 27.3 s with XLA's defaults against 25.6 / 22.8 /
+23.5 s with these (12 % less on average), warm solves unchanged (2.59-2.64 s against 2.54-2.67 s in that
+slow phase of the machine), the same cycles and optimum to round-off. Other backends get XLA's defaults.
+
+The options apply to the outermost compiled function; a `minimize` called inside a user's own `jax.jit`
+is compiled with that jit's options.
+"""
+
+from __future__ import annotations
+
+import jax
+
+CPU_COMPILER_OPTIONS: dict[str, bool] = {
+    "xla_llvm_disable_expensive_passes": True,
+    "xla_cpu_use_fusion_emitters": False,
+}
+
+
+def compiler_options() -> dict[str, bool] | None:
+    """The compiler options stagejax uses on the default backend (None: XLA's defaults)."""
+    if jax.default_backend() == "cpu":
+        return dict(CPU_COMPILER_OPTIONS)
+    return None
+
+
+def aot_compile(fun, *args):
+    """`fun.lower(*args).compile()` with stagejax's compiler options (`fun` a jitted function)."""
+    return fun.lower(*args).compile(compiler_options=compiler_options())
