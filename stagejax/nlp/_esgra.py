@@ -483,6 +483,19 @@ class _Restoration(eqx.Module):
     ok: Array
 
 
+def _branch(opts: ESGRA, pred, true_fn, false_fn):
+    """`lax.cond(pred, true_fn, false_fn)`, kept a branch in a batched solve (ESGRA.batch_axis).
+
+    Under vmap a cond on a per-case predicate becomes a select that runs both sides for every case. With
+    the batch axis named, the branch runs when the predicate holds for some case of the batch (the count
+    over the axis is the same for every case, so the cond stays a cond) and each case selects its own.
+    """
+    if opts.batch_axis is None:
+        return lax.cond(pred, true_fn, false_fn)
+    some = lax.psum(pred.astype(jnp.int32), opts.batch_axis) > 0
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), lax.cond(some, true_fn, false_fn), false_fn())
+
+
 def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, stall_ratio, probe):
     """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from z.
 
@@ -528,19 +541,13 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
             free = jnp.where(finishing, ~(lo | hi), s.free)
             return new_jac, _factorize(new_jac, free, opts.ridge, fn.structure)
 
-        def keep():
-            return s.jac, s.factor
-
-        if opts.batch_axis is None:
-            jac, factor = lax.cond(relinearising, relinearise, keep)
-        else:
-            # The count over the batch is the same for every case, so this stays a branch under vmap.
-            some = lax.psum(relinearising.astype(jnp.int32), opts.batch_axis) > 0
-            new = lax.cond(some, relinearise, keep)
-            jac, factor = jax.tree.map(lambda a, b: jnp.where(relinearising, a, b), new, keep())
+        jac, factor = _branch(opts, relinearising, relinearise, lambda: (s.jac, s.factor))
         fresh = s.fresh | relinearising
         stepping = s.evaluated & ~finishing
-        dz = jnp.where(stepping, -(jac.T @ factor.solve(s.g)) * s.free, 0.0)
+        # No correction in the iteration that only evaluates g (the first, and every step-rule probe).
+        dz = _branch(
+            opts, stepping, lambda: -(jac.T @ factor.solve(s.g)) * s.free, lambda: jnp.zeros_like(s.z)
+        )
 
         block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
         blocked = jnp.any(block)
