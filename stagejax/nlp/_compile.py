@@ -7,9 +7,12 @@ Measured on the 2-core development machine (scenario 1 multiple shooting, 20 seg
 processes each, alternating): XLA compile 25.6 / 28.7 / 27.3 s with XLA's defaults against 25.6 / 22.8 /
 23.5 s with these (12 % less on average), warm solves unchanged (2.59-2.64 s against 2.54-2.67 s in that
 slow phase of the machine), the same cycles and optimum to round-off. Other backends get XLA's defaults.
+(`xla_llvm_disable_expensive_passes` alone measured no gain: 18.0 / 16.1 s against 17.6 / 17.3 s.)
 
-The options apply to the outermost compiled function; a `minimize` called inside a user's own `jax.jit`
-is compiled with that jit's options.
+They are for single solves only. The vmapped batch of a sweep ran 2.4 times slower with the loop
+emitters (benchmarks/sweep_throughput.py, B = 32: 22.9 s against 9.3 s with XLA's defaults), so the
+sweep engine compiles with XLA's defaults. The options apply to the outermost compiled function; a
+`minimize` called inside a user's own `jax.jit` (or vmap) is compiled with that jit's options.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._solve import simulate
-from ..nlp import ESGRA, Multipliers, aot_compile, minimize
+from ..nlp import ESGRA, Multipliers, minimize
 from ..physics import orbit_of
 from ._sensitivity import payload_gradient
 from ._values import VehicleValues, find_vehicle, find_vehicle_data, set_vehicle_values
@@ -201,7 +201,8 @@ def compiled(fun, *args):
     if key is not None and key in _COMPILED:
         return _COMPILED[key], 0.0
     t = time.perf_counter()
-    executable = aot_compile(fun, *args)
+    # XLA's default options: stagejax's CPU compiler options slow the vmapped batch (nlp/_compile.py).
+    executable = fun.lower(*args).compile()
     seconds = time.perf_counter() - t
     if key is not None:
         _COMPILED[key] = executable
