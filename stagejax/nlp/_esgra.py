@@ -548,13 +548,8 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
         def correction():
             return -(jac.T @ factor.solve(s.g)) * s.free
 
-        # No correction in the iteration that only evaluates g (the first, and every step-rule probe). In
-        # a batch some case nearly always steps, and a branch over the batch's Jacobians measured slower
-        # than computing the correction for every case (sweep_throughput, B = 32: 20.9 s against 9.8 s).
-        if opts.batch_axis is None:
-            dz = lax.cond(stepping, correction, lambda: jnp.zeros_like(s.z))
-        else:
-            dz = jnp.where(stepping, correction(), 0.0)
+        # No correction in the iteration that only evaluates g (the first, and every step-rule probe).
+        dz = _branch(opts, stepping, correction, lambda: jnp.zeros_like(s.z))
 
         block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
         blocked = jnp.any(block)
