@@ -87,8 +87,8 @@ class ESGRA(eqx.Module):
         batch_axis: the name of the `vmap` axis when the solve runs vmapped with `axis_name=batch_axis`
             (`stagejax.sweep` sets it). Under vmap a branch on a per-case condition becomes a select
             that computes both sides for every case; with the axis named, the restoration re-evaluates
-            the Jacobian (and refactorises) only at the iterations where some case of the batch needs it,
-            and each case keeps its own. None (default): an unbatched solve.
+            the Jacobian (and refactorises), and computes its correction, only at the iterations where
+            some case of the batch needs it, and each case keeps its own. None (default): an unbatched solve.
 
     Raises:
         ValueError: for an unknown step rule or a non-positive tolerance or count.
