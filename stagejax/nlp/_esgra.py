@@ -496,23 +496,10 @@ def _branch(opts: ESGRA, pred, true_fn, false_fn):
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), lax.cond(some, true_fn, false_fn), false_fn())
 
 
-def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, stall_ratio, probe):
-    """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from z.
-
-    beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
-    the caller stay held; a free variable that a correction would push out through its bound becomes held
-    for the rest of this restoration. The Jacobian stays frozen while P falls at least by
-    `jacobian_refresh` per step. The restoration fails when P has not fallen below `stall_ratio` P in
-    `stall_limit` consecutive iterations, when P cannot be decreased even with a fresh Jacobian, or after
-    `max_steps` iterations. A restoration that succeeds ends with the Jacobian evaluated at its final point
-    and factorised over the variables not at a bound there, which the next gradient phase uses.
-
-    The loop holds the only constraint evaluation and the only Jacobian evaluation of the solver (its
-    first iteration evaluates g(z), its last re-linearises at the solution), so that each is compiled once.
-    With `probe` it stops after that first evaluation: the step rule's trial points are evaluated here.
-    """
+def _restoration_start(z, jac, factor, free, refresh) -> _Restoration:
+    """A restoration from z with a given linearisation (g(z) is evaluated by its first iteration)."""
     m = jac.shape[0]
-    state = _Restoration(
+    return _Restoration(
         z=z,
         g=jnp.zeros((m,), z.dtype),
         P=jnp.asarray(jnp.inf, z.dtype),
@@ -529,91 +516,176 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
         ok=jnp.asarray(False),
     )
 
+
+class _Iteration(eqx.Module):
+    """One restoration iteration after its (re-)linearisation: the correction and its step halving."""
+
+    dz: Array
+    block: Array  # free variables that the correction pushes out through a bound
+    t_max: Array
+    j: Array
+    bound_j: Array
+    stepping: Array  # g is known at z: take a correction step (else only evaluate g(z))
+    finishing: Array  # P <= eps_P already: only re-linearise at the solution
+    relinearising: Array
+    fresh: Array
+    # trial loop: beta = beta0, beta0 / 2, ... until P decreases
+    k: Array
+    beta: Array
+    y: Array
+    gy: Array
+    Py: Array
+    started: Array
+
+
+def _relinearising(s: _Restoration):
+    return s.refresh & s.evaluated
+
+
+def _finishing(opts: ESGRA, s: _Restoration):
+    return s.evaluated & (s.P <= opts.eps_p)
+
+
+def _relinearise(fn, opts: ESGRA, lb, ub, s: _Restoration):
+    """Jacobian at s.z and its factorisation (at the solution: over the variables not at a bound, for the
+    gradient phase)."""
+    lo, hi = _at_bounds(s.z, lb, ub)
+    jac = fn.jacobian(s.z)
+    free = jnp.where(_finishing(opts, s), ~(lo | hi), s.free)
+    return jac, _factorize(jac, free, opts.ridge, fn.structure)
+
+
+def _iteration(opts: ESGRA, lb, ub, s: _Restoration, relinearising, compute=True) -> _Iteration:
+    """The correction dz = -A_F^T (A_F A_F^T)^{-1} g at s.z with s's linearisation (none in the iteration
+    that only evaluates g: the first, and every step-rule probe); `compute` masks the cases that start an
+    iteration now (a batched solve computes the correction only when some case needs it)."""
+    finishing = _finishing(opts, s)
+    stepping = s.evaluated & ~finishing
+    lo, hi = _at_bounds(s.z, lb, ub)
+
+    def correction():
+        return -(s.jac.T @ s.factor.solve(s.g)) * s.free
+
+    dz = _branch(opts, stepping & compute, correction, lambda: jnp.zeros_like(s.z))
+    block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
+    t_max, j, bound_j = _max_step(s.z, dz, lb, ub, s.free)
+    return _Iteration(
+        dz=dz,
+        block=block,
+        t_max=t_max,
+        j=j,
+        bound_j=bound_j,
+        stepping=stepping,
+        finishing=finishing,
+        relinearising=relinearising,
+        fresh=s.fresh | relinearising,
+        k=jnp.asarray(0),
+        beta=jnp.minimum(1.0, t_max),
+        y=s.z,
+        gy=s.g,
+        Py=s.P,
+        started=jnp.asarray(False),
+    )
+
+
+def _not_decreased(Py, P):
+    return ~(jnp.isfinite(Py) & (Py < P))
+
+
+def _more_trials(s: _Restoration, it: _Iteration):
+    """Whether the iteration tries (another) beta: one trial when it only evaluates g(z), none when it
+    only re-linearises or its step is blocked, halvings while P does not decrease."""
+    blocked = jnp.any(it.block)
+    halving = it.stepping & ~blocked & (it.k < _MAX_BETA_HALVINGS) & _not_decreased(it.Py, s.P)
+    return ~it.finishing & ~(blocked & it.stepping) & (~it.started | halving)
+
+
+def _trial_point(lb, ub, s: _Restoration, it: _Iteration):
+    """(k, beta, y) of the next trial."""
+    k = jnp.where(it.started, it.k + 1, it.k)
+    beta = jnp.where(it.started, 0.5 * it.beta, it.beta)
+    return k, beta, _move(s.z, it.dz, beta, it.t_max, it.j, it.bound_j, lb, ub)
+
+
+def _tried(it: _Iteration, k, beta, y, gy) -> _Iteration:
+    return eqx.tree_at(
+        lambda i: (i.k, i.beta, i.y, i.gy, i.Py, i.started),
+        it,
+        (k, beta, y, gy, jnp.dot(gy, gy), jnp.asarray(True)),
+    )
+
+
+def _iteration_end(opts: ESGRA, s: _Restoration, it: _Iteration, max_steps, stall_ratio, probe):
+    """The restoration after an iteration whose trials are over (s carries the iteration's linearisation)."""
+    blocked = jnp.any(it.block)
+    stepping = it.stepping
+    first = ~s.evaluated  # g(z) is now known; no step was taken
+    decreased = stepping & ~blocked & ~_not_decreased(it.Py, s.P)
+    capped = decreased & (it.beta >= it.t_max)
+    new_free = s.free & ~it.block & ~(capped & (jnp.arange(s.z.shape[0]) == it.j))
+    halved = decreased & (it.Py <= stall_ratio * s.P)
+    stall = jnp.where(stepping, jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1)), s.stall)
+    failed = stepping & ((~blocked & ~decreased & it.fresh) | (stall >= opts.stall_limit))
+    new_P = jnp.where(decreased | first, it.Py, s.P)
+    new_fresh = it.fresh & ~decreased
+    converged = new_P <= opts.eps_p
+    steps = s.steps + stepping.astype(s.steps.dtype)
+    refresh = jnp.where(
+        stepping,
+        blocked | capped | (~decreased) | (it.Py > opts.jacobian_refresh * s.P),
+        s.refresh & ~it.relinearising,
+    )
+    return _Restoration(
+        z=jnp.where(decreased, it.y, s.z),
+        g=jnp.where(decreased | first, it.gy, s.g),
+        P=new_P,
+        evaluated=jnp.asarray(True),
+        jac=s.jac,
+        factor=s.factor,
+        free=new_free,
+        fresh=new_fresh,
+        # A converged restoration re-linearises once more at its final point before it stops.
+        refresh=refresh | (converged & ~new_fresh),
+        steps=steps,
+        stall=stall,
+        jacobian_evaluations=s.jacobian_evaluations + it.relinearising.astype(s.steps.dtype),
+        done=probe | jnp.where(converged, new_fresh, failed | (steps >= max_steps) | ~jnp.isfinite(new_P)),
+        ok=converged & new_fresh,
+    )
+
+
+def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, stall_ratio, probe):
+    """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from z.
+
+    beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
+    the caller stay held; a free variable that a correction would push out through its bound becomes held
+    for the rest of this restoration. The Jacobian stays frozen while P falls at least by
+    `jacobian_refresh` per step. The restoration fails when P has not fallen below `stall_ratio` P in
+    `stall_limit` consecutive iterations, when P cannot be decreased even with a fresh Jacobian, or after
+    `max_steps` iterations. A restoration that succeeds ends with the Jacobian evaluated at its final point
+    and factorised over the variables not at a bound there, which the next gradient phase uses.
+
+    The loop holds the only constraint evaluation and the only Jacobian evaluation of the solver (its
+    first iteration evaluates g(z), its last re-linearises at the solution), so that each is compiled once.
+    With `probe` it stops after that first evaluation: the step rule's trial points are evaluated here.
+    """
+
     def body(s: _Restoration) -> _Restoration:
-        relinearising = s.refresh & s.evaluated
-        # Converged already: this iteration only re-linearises at the solution, for the gradient phase.
-        finishing = s.evaluated & (s.P <= opts.eps_p)
-        lo, hi = _at_bounds(s.z, lb, ub)
-
-        def relinearise():
-            new_jac = fn.jacobian(s.z)
-            # At the solution: factorised over the variables not at a bound, for the gradient phase.
-            free = jnp.where(finishing, ~(lo | hi), s.free)
-            return new_jac, _factorize(new_jac, free, opts.ridge, fn.structure)
-
-        jac, factor = _branch(opts, relinearising, relinearise, lambda: (s.jac, s.factor))
-        fresh = s.fresh | relinearising
-        stepping = s.evaluated & ~finishing
-
-        def correction():
-            return -(jac.T @ factor.solve(s.g)) * s.free
-
-        # No correction in the iteration that only evaluates g (the first, and every step-rule probe).
-        dz = _branch(opts, stepping, correction, lambda: jnp.zeros_like(s.z))
-
-        block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
-        blocked = jnp.any(block)
-        t_max, j, bound_j = _max_step(s.z, dz, lb, ub, s.free)
-
-        def not_decreased(Py):
-            return ~(jnp.isfinite(Py) & (Py < s.P))
-
-        # beta = beta0, beta0 / 2, ... until P decreases (one trial when the iteration only evaluates g(z)).
-        def trial(c):
-            k, beta, _, _, _, started = c
-            k = jnp.where(started, k + 1, k)
-            beta = jnp.where(started, 0.5 * beta, beta)
-            y = _move(s.z, dz, beta, t_max, j, bound_j, lb, ub)
-            gy = fn.constraints(y)
-            return k, beta, y, gy, jnp.dot(gy, gy), jnp.asarray(True)
-
-        def more(c):
-            k, _, _, _, Py, started = c
-            halving = stepping & ~blocked & (k < _MAX_BETA_HALVINGS) & not_decreased(Py)
-            return ~finishing & ~(blocked & stepping) & (~started | halving)
-
-        beta0 = jnp.minimum(1.0, t_max)
-        carry = (jnp.asarray(0), beta0, s.z, s.g, s.P, jnp.asarray(False))
-        k, beta, y, gy, Py, _ = lax.while_loop(more, trial, carry)
-
-        # The first iteration: g(z) is now known; no step was taken.
-        first = ~s.evaluated
-        decreased = stepping & ~blocked & ~not_decreased(Py)
-        capped = decreased & (beta >= t_max)
-        new_free = s.free & ~block & ~(capped & (jnp.arange(s.z.shape[0]) == j))
-        halved = decreased & (Py <= stall_ratio * s.P)
-        stall = jnp.where(stepping, jnp.where(halved, 0, jnp.where(blocked, s.stall, s.stall + 1)), s.stall)
-        failed = stepping & ((~blocked & ~decreased & fresh) | (stall >= opts.stall_limit))
-        new_z = jnp.where(decreased, y, s.z)
-        new_g = jnp.where(decreased | first, gy, s.g)
-        new_P = jnp.where(decreased | first, Py, s.P)
-        new_fresh = fresh & ~decreased
-        converged = new_P <= opts.eps_p
-        steps = s.steps + stepping.astype(s.steps.dtype)
-        refresh = jnp.where(
-            stepping,
-            blocked | capped | (~decreased) | (Py > opts.jacobian_refresh * s.P),
-            s.refresh & ~relinearising,
+        relinearising = _relinearising(s)
+        jac, factor = _branch(
+            opts, relinearising, lambda: _relinearise(fn, opts, lb, ub, s), lambda: (s.jac, s.factor)
         )
-        return _Restoration(
-            z=new_z,
-            g=new_g,
-            P=new_P,
-            evaluated=jnp.asarray(True),
-            jac=jac,
-            factor=factor,
-            free=new_free,
-            fresh=new_fresh,
-            # A converged restoration re-linearises once more at its final point before it stops.
-            refresh=refresh | (converged & ~new_fresh),
-            steps=steps,
-            stall=stall,
-            jacobian_evaluations=s.jacobian_evaluations + relinearising.astype(s.steps.dtype),
-            done=probe
-            | jnp.where(converged, new_fresh, failed | (steps >= max_steps) | ~jnp.isfinite(new_P)),
-            ok=converged & new_fresh,
-        )
+        s = eqx.tree_at(lambda r: (r.jac, r.factor), s, (jac, factor))
+        it = _iteration(opts, lb, ub, s, relinearising)
 
+        def trial(it):
+            k, beta, y = _trial_point(lb, ub, s, it)
+            return _tried(it, k, beta, y, fn.constraints(y))
+
+        it = lax.while_loop(lambda it: _more_trials(s, it), trial, it)
+        return _iteration_end(opts, s, it, max_steps, stall_ratio, probe)
+
+    state = _restoration_start(z, jac, factor, free, refresh)
     return lax.while_loop(lambda s: ~s.done, body, state)
 
 
@@ -752,78 +824,124 @@ def _interpolated(gp: _Gradient, F0, Ft, alpha, t_max):
     return jnp.minimum(new, t_max)
 
 
-def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
-    """One gradient cycle: step size, trial step, restoration, acceptance, new gradient phase."""
+class _Attempts(eqx.Module):
+    """The trial steps of a gradient cycle so far: the step rule's probes, then restorations."""
+
+    tries: Array
+    alpha: Array  # the step size of the next trial
+    accepted: Array
+    restored: Array  # the last restoration succeeded
+    # where the last restoration ended, with its linearisation
+    z: Array
+    g: Array
+    P: Array
+    jac: Array
+    factor: _Factor
+    steps: Array
+    jacobian_evaluations: Array
+
+
+class _Cycle(eqx.Module):
+    """What a gradient cycle derives from its start (a pure function of the state; recomputed freely)."""
+
+    alpha0: Array
+    t_max: Array
+    move: Callable = eqx.field(static=True)
+    F_old: Array
+    probes: Array
+    max_steps: Array
+    max_tries: Array
+    stall_ratio: Array
+
+
+def _cycle(opts: ESGRA, lb, ub, s: _State) -> _Cycle:
     gp = s.gradient
     alpha0, t_max, move = _step_size(opts, s, lb, ub)
-    F_old = s.f + jnp.dot(gp.lam, s.g)
-    # The quadratic step rule first evaluates F = f + lambda^T g (lambda frozen) at two trial steps, each
-    # the minimiser of the quadratic fitted to the previous one; these probes go through the restoration's
-    # own constraint evaluation (a restoration that stops after evaluating g), so that the program holds
-    # one copy of the constraints.
-    probes = jnp.where(s.initial | (opts.step_rule != "quadratic"), 0, 2)
-    max_steps = jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps)
-    max_tries = jnp.where(s.initial, 1, opts.max_restorations)
-    # Inside a cycle a restoration that does not halve P is crawling and the step is better halved
-    # (sgra.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so the first
-    # restoration only stalls when P falls by less than 10 % per iteration.
-    stall_ratio = jnp.where(s.initial, 0.9, 0.5)
+    return _Cycle(
+        alpha0=alpha0,
+        t_max=t_max,
+        move=move,
+        F_old=s.f + jnp.dot(gp.lam, s.g),
+        # The quadratic step rule first evaluates F = f + lambda^T g (lambda frozen) at two trial steps,
+        # each the minimiser of the quadratic fitted to the previous one; these probes go through the
+        # restoration's own constraint evaluation (a restoration that stops after evaluating g), so that
+        # the program holds one copy of the constraints.
+        probes=jnp.where(s.initial | (opts.step_rule != "quadratic"), 0, 2),
+        max_steps=jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps),
+        max_tries=jnp.where(s.initial, 1, opts.max_restorations),
+        # Inside a cycle a restoration that does not halve P is crawling and the step is better halved
+        # (sgra.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so the
+        # first restoration only stalls when P falls by less than 10 %.
+        stall_ratio=jnp.where(s.initial, 0.9, 0.5),
+    )
 
-    def attempt(c):
-        tries, alpha, _, _, z, g, P, jac, factor, steps, jevals = c
-        probe = tries < probes
-        rs = _restore(
-            fn,
-            opts,
-            lb,
-            ub,
-            move(alpha),
-            gp.jac,
-            gp.factor,
-            gp.free,
-            s.initial,
-            max_steps,
-            stall_ratio,
-            probe,
-        )
-        # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
-        # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
-        # large as the decrease, so an f test would accept steps that only trade feasibility (sgra.md).
-        # For a probe, F_new is F at the unrestored trial point.
-        F_new = fn.objective(rs.z) + jnp.dot(gp.lam, rs.g)
-        ok = ~probe & rs.ok & jnp.isfinite(F_new) & (s.initial | (F_new < F_old))
-        next_alpha = jnp.where(
-            probe, _interpolated(gp, F_old, F_new, alpha, t_max), jnp.where(ok, alpha, 0.5 * alpha)
-        )
-        return (
-            tries + 1,
-            next_alpha,
-            ok,
-            rs.ok,
-            rs.z,
-            rs.g,
-            rs.P,
-            rs.jac,
-            rs.factor,
-            steps + rs.steps,
-            jevals + rs.jacobian_evaluations,
-        )
 
+def _first_attempt(s: _State, c: _Cycle) -> _Attempts:
     zero = jnp.asarray(0)
     no = jnp.asarray(False)
-    carry = (zero, alpha0, no, no, s.z, s.g, s.P, gp.jac, gp.factor, zero, zero)
-    tries, alpha, accepted, restored, z, g, P, jac, factor, steps, jevals = lax.while_loop(
-        lambda c: ~c[2] & (c[0] < probes + max_tries), attempt, carry
+    gp = s.gradient
+    return _Attempts(zero, c.alpha0, no, no, s.z, s.g, s.P, gp.jac, gp.factor, zero, zero)
+
+
+def _more_attempts(a: _Attempts, c: _Cycle):
+    return ~a.accepted & (a.tries < c.probes + c.max_tries)
+
+
+def _attempt_restoration(s: _State, c: _Cycle, a: _Attempts) -> _Restoration:
+    """The restoration of the next trial: from the gradient step of size a.alpha, with the cycle's
+    linearisation (the first restoration re-linearises at its first step)."""
+    gp = s.gradient
+    return _restoration_start(c.move(a.alpha), gp.jac, gp.factor, gp.free, s.initial)
+
+
+def _attempt_end(fn, s: _State, c: _Cycle, a: _Attempts, rs: _Restoration) -> _Attempts:
+    gp = s.gradient
+    probe = a.tries < c.probes
+    # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
+    # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
+    # large as the decrease, so an f test would accept steps that only trade feasibility (sgra.md).
+    # For a probe, F_new is F at the unrestored trial point.
+    F_new = fn.objective(rs.z) + jnp.dot(gp.lam, rs.g)
+    ok = ~probe & rs.ok & jnp.isfinite(F_new) & (s.initial | (F_new < c.F_old))
+    next_alpha = jnp.where(
+        probe, _interpolated(gp, c.F_old, F_new, a.alpha, c.t_max), jnp.where(ok, a.alpha, 0.5 * a.alpha)
     )
-    tries = tries - probes
+    return _Attempts(
+        a.tries + 1,
+        next_alpha,
+        ok,
+        rs.ok,
+        rs.z,
+        rs.g,
+        rs.P,
+        rs.jac,
+        rs.factor,
+        a.steps + rs.steps,
+        a.jacobian_evaluations + rs.jacobian_evaluations,
+    )
+
+
+def _cycle_end(fn, opts: ESGRA, lb, ub, s: _State, c: _Cycle, a: _Attempts, compute=True) -> _State:
+    """The state after a cycle's last trial: acceptance, the new gradient phase, status and history.
+    `compute` masks the cases that end a cycle now (a batched solve computes the gradient phase only when
+    some case needs it)."""
+    gp = s.gradient
+    tries = a.tries - c.probes
+    accepted = a.accepted
     # A failed first restoration reports where it got to (the guess itself has never been evaluated).
     moved = accepted | s.initial
-    z = jnp.where(moved, z, s.z)
-    g = jnp.where(moved, g, s.g)
-    P = jnp.where(moved, P, s.P)
+    z = jnp.where(moved, a.z, s.z)
+    g = jnp.where(moved, a.g, s.g)
+    P = jnp.where(moved, a.P, s.P)
     f = fn.objective(z)
-    # The accepted restoration ended with the Jacobian at z and its factorisation.
-    new_gp = _gradient_phase(fn, opts, z, jac, factor, lb, ub, gp)
+    # The accepted restoration ended with the Jacobian at z and its factorisation; a rejected cycle keeps
+    # the old gradient phase (below), so only an accepted one needs the new.
+    new_gp = _branch(
+        opts,
+        accepted & compute,
+        lambda: _gradient_phase(fn, opts, z, a.jac, a.factor, lb, ub, gp),
+        lambda: gp,
+    )
     # A quasi-Newton direction along which no step was accepted is not yet a failure: the metric is
     # dropped and the cycle is retried from the same point along the projected gradient itself.
     retry = ~accepted & ~s.initial & gp.newton
@@ -833,15 +951,15 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
         gp,
         (pg, -gp.Q, jnp.asarray(False), jnp.zeros_like(gp.count), 0 * gp.pairs_s, 0 * gp.pairs_y),
     )
-    kept = jax.tree.map(lambda a, b: jnp.where(retry, a, b), plain, gp)
-    new_gp = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), new_gp, kept)
+    kept = jax.tree.map(lambda p, q: jnp.where(retry, p, q), plain, gp)
+    new_gp = jax.tree.map(lambda p, q: jnp.where(accepted, p, q), new_gp, kept)
 
     cycle = s.cycle + (accepted & ~s.initial).astype(s.cycle.dtype)
     finite = jnp.isfinite(f) & _finite_gradient(new_gp)
     converged = (P <= opts.eps_p) & (new_gp.Q <= opts.eps_q) & ~new_gp.released
     failure = jnp.where(
         s.initial,
-        jnp.where(restored, _code(Status.nonfinite), _code(Status.restoration_failed)),
+        jnp.where(a.restored, _code(Status.nonfinite), _code(Status.restoration_failed)),
         _code(Status.step_failed),
     )
     status = jnp.where(
@@ -855,20 +973,20 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     ).astype(jnp.int32)
     done = (~accepted & ~retry) | ~finite | converged | (cycle >= opts.max_cycles)
     recorded = _record(
-        s.history, cycle, P, new_gp.Q, f, _violation(fn, z, g), jnp.where(s.initial, jnp.nan, alpha)
+        s.history, cycle, P, new_gp.Q, f, _violation(fn, z, g), jnp.where(s.initial, jnp.nan, a.alpha)
     )
-    history = jax.tree.map(lambda a, b: jnp.where(accepted, a, b), recorded, s.history)
+    history = jax.tree.map(lambda p, q: jnp.where(accepted, p, q), recorded, s.history)
     if opts.verbose:
         jax.debug.print(
-            "ESGRA cycle {k}: f = {f:.12e}  P = {P:.3e}  Q = {Q:.3e}  alpha = {a:.3e}  tries = {t}  "
+            "ESGRA cycle {k}: f = {f:.12e}  P = {P:.3e}  Q = {Q:.3e}  alpha = {al:.3e}  tries = {t}  "
             "restoration steps = {r}  free = {nf}",
             k=cycle,
             f=f,
             P=P,
             Q=new_gp.Q,
-            a=alpha,
+            al=a.alpha,
             t=tries,
-            r=steps,
+            r=a.steps,
             nf=jnp.sum(new_gp.free),
             ordered=True,
         )
@@ -878,15 +996,31 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
         g=g,
         P=P,
         gradient=new_gp,
-        alpha=jnp.where(accepted & ~s.initial, alpha, s.alpha),
+        alpha=jnp.where(accepted & ~s.initial, a.alpha, s.alpha),
         initial=jnp.asarray(False),
         cycle=cycle,
-        restoration_steps=s.restoration_steps + steps,
-        jacobian_evaluations=s.jacobian_evaluations + jevals,
+        restoration_steps=s.restoration_steps + a.steps,
+        jacobian_evaluations=s.jacobian_evaluations + a.jacobian_evaluations,
         done=done,
         status=status,
         history=history,
     )
+
+
+def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
+    """One gradient cycle: step size, trial steps, restorations, acceptance, new gradient phase."""
+    c = _cycle(opts, lb, ub, s)
+
+    def attempt(a: _Attempts) -> _Attempts:
+        rs = _attempt_restoration(s, c, a)
+        probe = a.tries < c.probes
+        rs = _restore(
+            fn, opts, lb, ub, rs.z, rs.jac, rs.factor, rs.free, rs.refresh, c.max_steps, c.stall_ratio, probe
+        )
+        return _attempt_end(fn, s, c, a, rs)
+
+    a = lax.while_loop(lambda a: _more_attempts(a, c), attempt, _first_attempt(s, c))
+    return _cycle_end(fn, opts, lb, ub, s, c, a)
 
 
 def _postprocess(fn, s: _State, lb, ub) -> Solution:
