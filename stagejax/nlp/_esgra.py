@@ -19,6 +19,7 @@ iteration evaluates the constraints at its start (the step rule's trial points a
 there), its last re-linearises at its solution for the next gradient phase.
 """
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Literal
@@ -110,6 +111,7 @@ class ESGRA(eqx.Module):
     structured: bool = eqx.field(static=True, default=True)
     verbose: bool = eqx.field(static=True, default=False)
     batch_axis: str | None = eqx.field(static=True, default=None)
+    loop: Literal["nested", "flat"] = eqx.field(static=True, default="nested")
 
     def __check_init__(self):
         if self.step_rule not in ("quadratic", "backtracking"):
@@ -127,6 +129,8 @@ class ESGRA(eqx.Module):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"ESGRA({name}={value!r}) must be a positive integer.")
+        if self.loop not in ("nested", "flat"):
+            raise ValueError(f"ESGRA(loop={self.loop!r}): use 'nested' or 'flat'.")
         if self.batch_axis is not None and not (isinstance(self.batch_axis, str) and self.batch_axis):
             raise ValueError(
                 f"ESGRA(batch_axis={self.batch_axis!r}) must be None or the name of a vmap axis (a string)."
@@ -493,7 +497,11 @@ def _branch(opts: ESGRA, pred, true_fn, false_fn):
     if opts.batch_axis is None:
         return lax.cond(pred, true_fn, false_fn)
     some = lax.psum(pred.astype(jnp.int32), opts.batch_axis) > 0
-    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), lax.cond(some, true_fn, false_fn), false_fn())
+
+    def chosen():  # the select too runs only when some case takes the branch
+        return jax.tree.map(lambda a, b: jnp.where(pred, a, b), true_fn(), false_fn())
+
+    return lax.cond(some, chosen, false_fn)
 
 
 def _restoration_start(z, jac, factor, free, refresh) -> _Restoration:
@@ -1023,6 +1031,122 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     return _cycle_end(fn, opts, lb, ub, s, c, a)
 
 
+# --------------------------------------------------------------------------------------------------------
+# The flat loop for batches.
+#
+# Under vmap the nested loops above (cycles, trials, restoration iterations, step halvings) run in lockstep:
+# each runs as long as its slowest case, and the Jacobian is evaluated for the whole batch whenever one case
+# needs it. The flat loop runs the same algorithm as one loop in which every case does at most one
+# constraint evaluation per iteration, whatever stage it is at, and the re-linearisations are deferred
+# until every active case waits for one, so that one batched Jacobian serves them all. Its iterates are the
+# nested loop's (the same pieces in the same order); only the schedule differs.
+
+
+class _Lane(eqx.Module):
+    """The flat loop's state of one solve."""
+
+    s: _State
+    a: _Attempts  # without jac and factor (the restoration's are the last restoration's)
+    r: _Restoration
+    it: _Iteration
+    trying: Array  # inside the trial loop of a restoration iteration (else at the start of one)
+
+
+def _where(pred, new, old):
+    """Per-case select of two PyTrees; leaves that are the same array are kept without a select."""
+    return jax.tree.map(lambda n, o: o if n is o else jnp.where(pred, n, o), new, old)
+
+
+def _strip(a: _Attempts) -> _Attempts:
+    return dataclasses.replace(a, jac=None, factor=None)
+
+
+def _deferred(opts: ESGRA, want, active):
+    """Re-linearise now? At once in an unbatched solve; in a batch, once every active case waits."""
+    if opts.batch_axis is None:
+        return want
+    waiting = lax.psum(want.astype(jnp.int32), opts.batch_axis)
+    running = lax.psum(active.astype(jnp.int32), opts.batch_axis)
+    return want & (waiting == running)
+
+
+def _flat_start(fn, opts: ESGRA, lb, ub, s: _State) -> _Lane:
+    c = _cycle(opts, lb, ub, s)
+    a = _first_attempt(s, c)
+    r = _attempt_restoration(s, c, a)
+    it = _iteration(opts, lb, ub, r, jnp.asarray(False), compute=False)
+    return _Lane(s, _strip(a), r, it, jnp.asarray(False))
+
+
+def _flat_body(fn, opts: ESGRA, lb, ub, lane: _Lane) -> _Lane:
+    s, a, r = lane.s, lane.a, lane.r
+    c = _cycle(opts, lb, ub, s)
+    probe = a.tries < c.probes
+    active = ~s.done
+    # 1. Re-linearisation at the start of a restoration iteration (deferred in a batch).
+    at_start = active & ~lane.trying
+    want = at_start & _relinearising(r)
+    relinearising = _deferred(opts, want, active)
+    jac, factor = _branch(
+        opts, relinearising, lambda: _relinearise(fn, opts, lb, ub, r), lambda: (r.jac, r.factor)
+    )
+    r = eqx.tree_at(lambda q: (q.jac, q.factor), r, (jac, factor))
+    # 2. The iteration's correction.
+    starting = at_start & (~want | relinearising)
+    it = _where(starting, _iteration(opts, lb, ub, r, relinearising, compute=starting), lane.it)
+    trying = lane.trying | starting
+    # 3. One trial: the loop's only constraint evaluation.
+    evaluating = active & trying & _more_trials(r, it)
+    k, beta, y = _trial_point(lb, ub, r, it)
+    it = _where(evaluating, _tried(it, k, beta, y, fn.constraints(y)), it)
+    # 4. The iteration's end.
+    ending = active & trying & ~_more_trials(r, it)
+    r = _where(ending, _iteration_end(opts, r, it, c.max_steps, c.stall_ratio, probe), r)
+    trying = trying & ~ending
+    # 5. The trial's end, and the cycle's when it was the last trial.
+    restored = ending & r.done
+    a = _where(restored, _strip(_attempt_end(fn, s, c, a, r)), a)
+    cycle_over = restored & ~_more_attempts(a, c)
+    full = eqx.tree_at(lambda q: (q.jac, q.factor), a, (r.jac, r.factor), is_leaf=lambda x: x is None)
+    s = _branch(opts, cycle_over, lambda: _cycle_end(fn, opts, lb, ub, s, c, full, cycle_over), lambda: s)
+    # 6. The next restoration: the cycle's next trial, or the next cycle's first. It starts from the cycle's
+    # linearisation, whose Jacobian and factorisation the restoration still holds unless it re-linearised
+    # (an accepted cycle took the restoration's as its own; its gradient phase may have added a released
+    # column, the rank-one part of the factor). The dense parts are copied only when they differ.
+    accepted_now = cycle_over & a.accepted
+    c = _cycle(opts, lb, ub, s)
+    a = _where(cycle_over, _strip(_first_attempt(s, c)), a)
+    again = restored & ~s.done
+    gf = s.gradient.factor
+    copy = again & (r.jacobian_evaluations > 0) & ~accepted_now
+    jac, base, scale = _branch(
+        opts,
+        copy,
+        lambda: (s.gradient.jac, gf.base, gf.scale),
+        lambda: (r.jac, r.factor.base, r.factor.scale),
+    )
+    start = _attempt_restoration(s, c, a)
+    start = eqx.tree_at(lambda q: (q.jac, q.factor), start, (jac, _Factor(base, scale, gf.v, gf.u, gf.denom)))
+    held = _Factor(base, scale, r.factor.v, r.factor.u, r.factor.denom)
+    r = _where(again, start, eqx.tree_at(lambda q: (q.jac, q.factor), r, (jac, held)))
+    return _Lane(s, a, r, it, trying)
+
+
+def _flat(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
+    lane = _flat_start(fn, opts, lb, ub, s)
+
+    def running(q: _Lane):
+        # In a batch the loop runs while some case does, on a predicate shared by the batch: a per-case
+        # predicate would make vmap select the whole state (Jacobians included) at every iteration, and a
+        # finished case is a fixed point of the body anyway.
+        if opts.batch_axis is None:
+            return ~q.s.done
+        return lax.psum((~q.s.done).astype(jnp.int32), opts.batch_axis) > 0
+
+    lane = lax.while_loop(running, lambda q: _flat_body(fn, opts, lb, ub, q), lane)
+    return lane.s
+
+
 def _postprocess(fn, s: _State, lb, ub) -> Solution:
     n, me = fn.n, fn.me
     gp = s.gradient
@@ -1063,7 +1187,10 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     lb = jnp.concatenate([lower, jnp.zeros((mi,), dtype)])
     ub = jnp.concatenate([upper, jnp.full((mi,), jnp.inf, dtype)])
     state = _init(fn, solver, x0, lb, ub)
-    state = lax.while_loop(lambda s: ~s.done, lambda s: _step(fn, solver, lb, ub, s), state)
+    if solver.loop == "flat":
+        state = _flat(fn, solver, lb, ub, state)
+    else:
+        state = lax.while_loop(lambda s: ~s.done, lambda s: _step(fn, solver, lb, ub, s), state)
     return _postprocess(fn, state, lb, ub)
 
 

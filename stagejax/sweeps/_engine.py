@@ -122,7 +122,7 @@ solve_case = eqx.filter_jit(_case)
 @eqx.filter_jit
 def _solve_batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
     # Naming the batch axis lets ESGRA keep its re-linearisation a branch under vmap (ESGRA.batch_axis).
-    solver = dataclasses.replace(solver, batch_axis=_BATCH_AXIS)
+    solver = dataclasses.replace(solver, batch_axis=_BATCH_AXIS, loop="flat")
     batched = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
     if jax.default_backend() == "cpu":
         # jaxlib 0.10.2 can deadlock on batched CPU Choleskys (see _workarounds); GPUs keep cuSOLVER's
