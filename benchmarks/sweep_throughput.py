@@ -4,8 +4,9 @@
 
 For each batch size B the same B cases (a random spread of r2 and ms02 around the nominal, all warm-started
 from the nominal optimum) are solved once by the vmapped, jitted batch function and once by a loop of the
-jitted single-case function; both are compiled ahead of time (compile times reported separately) and timed
-warm with `block_until_ready`. `--batch-factorisation dense` / `--loop-factorisation dense` solve the
+jitted single-case function; both are compiled ahead of time (compile times reported separately), run once
+untimed (the first call of an executable pays one-off costs), then timed `--repeats` times each, alternating,
+with `block_until_ready`; the medians are reported. `--batch-factorisation dense` / `--loop-factorisation dense` solve the
 batch / the single cases with ESGRA(structured=False) (dense Cholesky of A A^T). Under vmap, a batch
 runs as many ESGRA cycles as its slowest case, so the ratio reflects both the vectorisation gain and that
 imbalance; the cycle spread is printed too.
@@ -34,6 +35,7 @@ def main(argv=None):
     parser.add_argument("--segments", type=int, default=4)
     parser.add_argument("--scenario", default="2")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs of each (medians reported)")
     choices = ("structured", "dense")
     parser.add_argument(
         "--batch-factorisation",
@@ -74,14 +76,23 @@ def main(argv=None):
         values = stack_values([values_for(base, names, jnp.asarray(c)) for c in cases])
         z0 = jnp.tile(z_start, (size, 1))
         run_batch, compile_s = compile_batch(tp, values, z0, batch_solver)
-        t = time.perf_counter()
+        singles = [values_for(base, names, jnp.asarray(c)) for c in cases]
+
+        def run_loop():
+            for v in singles:
+                jax.block_until_ready(run_case(v, z_start).z)
+
         batched = run_batch(values, z0)
         jax.block_until_ready(batched.z)
-        vmap_s = time.perf_counter() - t
-        t = time.perf_counter()
-        for c in cases:
-            jax.block_until_ready(run_case(values_for(base, names, jnp.asarray(c)), z_start).z)
-        loop_s = time.perf_counter() - t
+        vmap_times, loop_times = [], []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(run_batch(values, z0).z)
+            vmap_times.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            run_loop()
+            loop_times.append(time.perf_counter() - t)
+        vmap_s, loop_s = float(np.median(vmap_times)), float(np.median(loop_times))
         cycles = np.asarray(batched.cycles)
         rows.append((size, compile_s, vmap_s, loop_s))
         print(

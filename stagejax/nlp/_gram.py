@@ -65,17 +65,20 @@ def gram_structure(
     global_cols: np.ndarray,
     border_cols: np.ndarray,
     target_block: int = 24,
+    row_index: np.ndarray | None = None,
 ) -> GramStructure | None:
-    """The GramStructure of a Jacobian whose first rows are the banded (defect) rows.
+    """The GramStructure of a Jacobian from the column patterns of its banded rows, in band order.
 
     Arguments:
-        row_cols: column indices of each banded row (rows 0 .. len(row_cols) - 1, in mesh order).
-        rows_per_block: sizes of the natural blocks (one per segment) those rows come in, in order.
-        num_rows: number of equality rows m_e; rows from len(row_cols) on are the border.
+        row_cols: column indices of each banded row, in band (mesh) order.
+        rows_per_block: sizes of the natural blocks (segments, phase junctions) those rows come in, in
+            order.
+        num_rows: number of equality rows m_e; the rows not in the band are the border.
         num_cols: number of columns N.
         global_cols: the columns to hold out of the banded part.
         border_cols: the columns that the border rows (and the inequalities) depend on.
         target_block: consecutive natural blocks are merged into blocks of about this many rows.
+        row_index: (len(row_cols),) the Jacobian row of each banded row; default rows 0, 1, ...
 
     Returns:
         The structure, or None when the rows do not form a block-tridiagonal pattern (then the solver
@@ -87,6 +90,9 @@ def gram_structure(
     m1 = len(row_cols)
     if m1 == 0 or sum(rows_per_block) != m1:
         return None
+    row_index = np.arange(m1) if row_index is None else np.asarray(row_index, dtype=np.int64)
+    if row_index.shape != (m1,) or len(np.unique(row_index)) != m1 or np.any(row_index >= num_rows):
+        raise ValueError("gram_structure(row_index=...) must give one distinct row below num_rows per banded row.")
     # Merge natural blocks (segments) into blocks of about target_block rows.
     size = max(rows_per_block)
     per = max(1, target_block // size)
@@ -97,7 +103,7 @@ def gram_structure(
     rows = np.full((len(groups), b), num_rows, dtype=np.int64)
     block_of_row = np.empty(m1, dtype=np.int64)
     for k, (lo, hi) in enumerate(groups):
-        rows[k, : hi - lo] = np.arange(lo, hi)
+        rows[k, : hi - lo] = row_index[lo:hi]
         block_of_row[lo:hi] = k
     # Tridiagonal check: every local column's rows lie in at most two adjacent blocks.
     first = np.full(num_cols, np.iinfo(np.int64).max)
@@ -115,7 +121,7 @@ def gram_structure(
     block_cols = np.full((len(groups), w), num_cols, dtype=np.int64)
     for k, c in enumerate(per_block):
         block_cols[k, : len(c)] = c
-    border = np.arange(m1, num_rows)
+    border = np.setdiff1d(np.arange(num_rows), row_index)
     # Worth it only when the blocks and the low-rank parts are small against m.
     if len(groups) < 3 or len(global_cols) + len(border) > num_rows // 2:
         return None

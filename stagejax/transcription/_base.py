@@ -108,12 +108,14 @@ class Layout:
 
 
 class ColoredJacobian(eqx.Module):
-    """Seeds and scatter indices of a column-coloured sparse Jacobian."""
+    """Seeds and sparsity pattern of a column-coloured sparse Jacobian."""
 
     seeds: Array  # (K, n) one row per colour
     rows: Array  # (nnz,)
     cols: Array  # (nnz,)
     colors: Array  # (nnz,) colour of each nonzero's column
+    color_of_col: Array  # (n,) colour of each column
+    pattern: Array  # (num_rows, n) bool: the structurally nonzero entries
     num_rows: int = eqx.field(static=True)
 
     @property
@@ -121,11 +123,15 @@ class ColoredJacobian(eqx.Module):
         return self.seeds.shape[0]
 
     def __call__(self, fun, z: Array) -> Array:
-        """Dense Jacobian of `fun` at z from K forward-mode products."""
+        """Dense Jacobian of `fun` at z from K forward-mode products.
+
+        Entry (i, j) is row i of the product for column j's colour, kept where the pattern has a
+        nonzero: a gather with a fixed index per column (vectorises, also under vmap, unlike a scatter of
+        the nonzeros).
+        """
         _, lin = jax.linearize(fun, z)
-        compressed = jax.vmap(lin)(self.seeds)
-        vals = compressed[self.colors, self.rows]
-        return jnp.zeros((self.num_rows, z.shape[0]), z.dtype).at[self.rows, self.cols].set(vals)
+        compressed = jax.vmap(lin)(self.seeds)  # (K, num_rows)
+        return jnp.where(self.pattern, jnp.take(compressed.T, self.color_of_col, axis=1), 0.0)
 
 
 def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
@@ -149,11 +155,15 @@ def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
     seeds[color, np.arange(n)] = 1.0
     rows = np.concatenate([np.full(len(c), r) for r, c in enumerate(row_cols)] + [np.zeros(0, int)])
     cols = np.concatenate([np.asarray(c, dtype=int) for c in row_cols] + [np.zeros(0, int)])
+    pattern = np.zeros((len(row_cols), n), bool)
+    pattern[rows, cols] = True
     return ColoredJacobian(
         jnp.asarray(seeds),
         jnp.asarray(rows, dtype=jnp.int32),
         jnp.asarray(cols, dtype=jnp.int32),
         jnp.asarray(color[cols], dtype=jnp.int32),
+        jnp.asarray(np.maximum(color, 0), dtype=jnp.int32),
+        jnp.asarray(pattern),
         len(row_cols),
     )
 
@@ -523,6 +533,24 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
             row = np.unique(np.asarray(cols, dtype=int))
             eq_rows.extend([row] * rps)
 
+    # The band of the Gram structure, in mesh order: each phase's defect rows, then the state continuity
+    # rows of its junction with the next phase (boundary_eq's first P - 1 blocks of n rows, each reading one
+    # state of the phase's last point and of the next phase's first point), which couple only neighbouring
+    # segments. The other boundary rows (control links, the problem's equalities) form the border.
+    band_cols, band_index, band_sizes = [], [], []
+    row = 0
+    for i, s in enumerate(segs):
+        band_cols += eq_rows[row : row + s * rps]
+        band_index += list(range(row, row + s * rps))
+        band_sizes += [rps] * s
+        row += s * rps
+        if i < P - 1:
+            last, first = point_cols(i, points[i] - 1), point_cols(i + 1, 0)
+            band_cols += [np.asarray(sorted((last[c], first[c])), dtype=int) for c in range(n)]
+            start = len(eq_rows) + i * n
+            band_index += list(range(start, start + n))
+            band_sizes.append(n)
+
     bcols = list(global_cols)
     for i in range(P):
         bcols += phase_law_cols[i]
@@ -557,14 +585,15 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         num_eq,
         num_ineq,
         draft.groups,
-        # Defect rows in mesh order are block tridiagonal once the global columns are held out; the
-        # continuity and boundary rows form the border (ESGRA's structured factorisation).
+        # Defect and state continuity rows in mesh order are block tridiagonal once the global columns
+        # are held out; the other boundary rows form the border (ESGRA's structured factorisation).
         gram_structure(
-            eq_rows,
-            [rps] * sum(segs),
+            band_cols,
+            band_sizes,
             num_eq,
             offset,
             np.asarray(global_cols + [c for cols in phase_law_cols for c in cols], dtype=int),
             brow,
+            row_index=np.asarray(band_index, dtype=int),
         ),
     )
