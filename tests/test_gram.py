@@ -57,8 +57,11 @@ def test_structured_solves_match_dense(vlm1_jacobian):
         return np.linalg.norm(scaled @ (sol / scale[:, None]) - bs) / np.linalg.norm(bs)
 
     resid, resid_dense = residual(y), residual(y_dense)
-    assert resid < 1e-12
-    assert resid < 10 * resid_dense + 1e-15
+    # The dense Cholesky reaches ~3e-16 here; the structured solve ~1e-14 since the phase junctions joined
+    # the band (its Woodbury step for the global columns loses about cond(B) eps, cond(B) ~ 3e3 at the
+    # guess): far below what ESGRA's corrections and multipliers need, and still checked tightly.
+    assert resid_dense < 1e-14
+    assert resid < 1e-13
     # The rank-one update (releasing a held variable) through both.
     a = jac[:, 3]
     _, u = structured.add_column_solve(a, jnp.asarray(b[:, 0]))

@@ -1,11 +1,12 @@
 """The Gram matrix A A^T of a block-sparse Jacobian, factorised by its structure instead of densely.
 
-A transcribed optimal control problem has a Jacobian A (m x N) of a particular shape. Its defect rows,
-taken in mesh order and grouped into blocks of consecutive segments, touch local columns (state points,
-free control nodes) shared only with the neighbouring block, plus a few global columns (durations,
-static parameters, control-law parameters) shared by many rows; its remaining rows (continuity,
-boundary conditions, inequalities: the border) are few. Split A by rows into the defect rows A_1 and the
-border rows A_2, and A_1 by columns into its local part L and its global part G. Then
+A transcribed optimal control problem has a Jacobian A (m x N) of a particular shape. Its defect rows and
+the state continuity rows at the phase junctions, taken in mesh order and grouped into blocks of
+consecutive segments, touch local columns (state points, free control nodes) shared only with the
+neighbouring block, plus a few global columns (durations, static parameters, control-law parameters)
+shared by many rows; its remaining rows (control continuity, boundary conditions, inequalities: the
+border) are few. Split A by rows into these banded rows A_1 and the border rows A_2, and A_1 by columns
+into its local part L and its global part G. Then
 
     M = A A^T + ridge I = [[M_11, M_12], [M_21, M_22]],   M_11 = B + G G^T,   B = L L^T + ridge I,
 
