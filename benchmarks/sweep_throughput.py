@@ -3,13 +3,13 @@
     .venv/bin/python benchmarks/sweep_throughput.py [--sizes 1,8,32,128] [--segments 4] [--scenario 2]
 
 For each batch size B the same B cases (a random spread of r2 and ms02 around the nominal, all warm-started
-from the nominal optimum) are solved once by the vmapped, jitted batch function and once by a loop of the
-jitted single-case function; both are compiled ahead of time (compile times reported separately), run once
-untimed (the first call of an executable pays one-off costs), then timed `--repeats` times each, alternating,
-with `block_until_ready`; the medians are reported. `--batch-factorisation dense` / `--loop-factorisation dense` solve the
-batch / the single cases with ESGRA(structured=False) (dense Cholesky of A A^T). Under vmap, a batch
-runs as many ESGRA cycles as its slowest case, so the ratio reflects both the vectorisation gain and that
-imbalance; the cycle spread is printed too.
+from the nominal optimum) are solved by the vmapped, jitted batch function and by a loop of the jitted
+single-case function; both are compiled ahead of time (compile times reported separately), run once untimed
+(the first call of an executable pays one-off costs), then timed `--repeats` times each, alternating, with
+`block_until_ready`; the medians are reported. `--batch-factorisation dense` / `--loop-factorisation dense`
+solve the batch / the single cases with ESGRA(structured=False) (dense Cholesky of A A^T). The batch runs
+ESGRA's flat loop (ESGRA(loop="flat")) as long as its slowest case, so the ratio reflects both the
+vectorisation gain and that imbalance; the cycle spread is printed too.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def main(argv=None):
         run_batch, compile_s = compile_batch(tp, values, z0, batch_solver)
         singles = [values_for(base, names, jnp.asarray(c)) for c in cases]
 
-        def run_loop():
+        def run_loop(singles=singles):
             for v in singles:
                 jax.block_until_ready(run_case(v, z_start).z)
 

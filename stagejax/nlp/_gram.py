@@ -93,7 +93,9 @@ def gram_structure(
         return None
     row_index = np.arange(m1) if row_index is None else np.asarray(row_index, dtype=np.int64)
     if row_index.shape != (m1,) or len(np.unique(row_index)) != m1 or np.any(row_index >= num_rows):
-        raise ValueError("gram_structure(row_index=...) must give one distinct row below num_rows per banded row.")
+        raise ValueError(
+            "gram_structure(row_index=...) must give one distinct row below num_rows per banded row."
+        )
     # Merge natural blocks (segments) into blocks of about target_block rows.
     size = max(rows_per_block)
     per = max(1, target_block // size)
