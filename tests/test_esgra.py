@@ -375,3 +375,52 @@ def test_throw_inside_jit_raises_with_the_status_message():
     solve = jax.jit(lambda x0: minimize(nlp, x0, SOLVER, throw=True).objective)
     with pytest.raises(Exception, match="restoration failed"):
         jax.block_until_ready(solve(x0))
+
+
+FLAT = dataclasses.replace(SOLVER, loop="flat")
+
+
+@eqx.filter_jit
+def _solve_flat(nlp, x0):
+    return minimize(nlp, x0, FLAT, throw=False)
+
+
+@pytest.mark.parametrize("name", TESTED)
+def test_flat_loop_follows_the_nested_iterations(name):
+    # The flat loop schedules the same pieces of the algorithm (one constraint evaluation per iteration)
+    # in the same order for a single case, so it must take the same cycles, restoration steps and
+    # Jacobians to the same point; XLA fuses the two programs differently, hence round-off differences.
+    nlp, x0 = shared_nlp(problem(name))
+    nested = _solved(name)
+    flat = _solve_flat(nlp, x0)
+    assert int(flat.code) == int(nested.code)
+    assert int(flat.iterations) == int(nested.iterations)
+    assert int(flat.restoration_steps) == int(nested.restoration_steps)
+    assert int(flat.jacobian_evaluations) == int(nested.jacobian_evaluations)
+    np.testing.assert_allclose(np.asarray(flat.x), np.asarray(nested.x), atol=1e-7)
+    np.testing.assert_allclose(float(flat.objective), float(nested.objective), rtol=1e-10, atol=1e-12)
+
+
+def test_flat_batch_equals_single_solves():
+    # In a batch the flat loop defers the re-linearisations until every running case waits for one and
+    # runs while some case does; each case must still follow its own single solve (and the infeasible
+    # ones fail alone, with their status).
+    radius2 = jnp.linspace(39.0, 41.0, 6)
+    level = jnp.array([24.0, 700.0, 25.0, 25.5, 700.0, 26.0])
+    batch = eqx.filter_vmap(_hs71)(radius2, level)
+    x0 = jnp.broadcast_to(X0_HS71, (6, 4))
+    batched = dataclasses.replace(FLAT, batch_axis="cases")
+    sols = eqx.filter_vmap(lambda n, x: minimize(n, x, batched, throw=False), axis_name="cases")(batch, x0)
+    for i in range(6):
+        single = _solve_one(_hs71(radius2[i], level[i]), X0_HS71)
+        assert int(sols.code[i]) == int(single.code)
+        assert int(sols.iterations[i]) == int(single.iterations)
+        assert int(sols.jacobian_evaluations[i]) == int(single.jacobian_evaluations)
+        if bool(single.success):
+            np.testing.assert_allclose(np.asarray(sols.x[i]), np.asarray(single.x), atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(sols.success), np.asarray(level) < 100)
+
+
+def test_bad_loop_option_is_refused():
+    with pytest.raises(ValueError, match="loop"):
+        ESGRA(loop="parallel")

@@ -11,7 +11,8 @@ shared/reference/sgra.md.
 
 Everything is one `lax.while_loop` over gradient cycles (init / step / terminate / postprocess), with
 nested loops for the trial steps of a cycle, the restoration iterations and the restoration step halving,
-so the solve is jittable and vmappable over batches of NLPs whose callables are PyTrees.
+so the solve is jittable and vmappable over batches of NLPs whose callables are PyTrees. For batches the
+same pieces also run as one flat loop (`ESGRA(loop="flat")`, at the end of this file).
 
 Compile time is dominated by the copies of the constraint function and its Jacobian that the program
 holds (each a full copy of the dynamics), so each appears once, in the restoration loop: its first
@@ -90,9 +91,16 @@ class ESGRA(eqx.Module):
             that computes both sides for every case; with the axis named, the restoration re-evaluates
             the Jacobian (and refactorises), and computes its correction, only at the iterations where
             some case of the batch needs it, and each case keeps its own. None (default): an unbatched solve.
+        loop: "nested" (default): the cycles, trial steps, restoration iterations and step halvings are
+            nested loops, the fastest schedule for one solve. "flat": one loop in which the solve does at
+            most one constraint evaluation per iteration, whatever stage it is at; the same iterates (the
+            same pieces in the same order). Under vmap with `batch_axis` named it keeps the cases out of
+            each other's way (nested loops run in lockstep, each as long as its slowest case) and defers
+            every re-linearisation until each running case waits for one, so that one batched Jacobian
+            serves them all; `stagejax.sweep` uses it. `verbose` printing is for unbatched solves.
 
     Raises:
-        ValueError: for an unknown step rule or a non-positive tolerance or count.
+        ValueError: for an unknown step rule or loop, or a non-positive tolerance or count.
     """
 
     eps_p: float = eqx.field(static=True, default=1e-20)
