@@ -15,7 +15,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
+from jax import Array, lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._solve import simulate
@@ -119,17 +119,41 @@ _BATCH_AXIS = "cases"
 solve_case = eqx.filter_jit(_case)
 
 
+# On the CPU a batch is solved in lanes of at most this many cases: a lax.map over vmapped groups. Wider
+# vmaps ran slower per case here (sweep_throughput, 128 cases in one vmap: 0.28 of the loop's rate),
+# the batched state (a dense Jacobian per case, several copies) outgrowing the caches. Other backends
+# vectorise the whole batch.
+CPU_LANES = 32
+
+
+def _lanes(size: int) -> int:
+    if jax.default_backend() == "cpu" and size > CPU_LANES and size % CPU_LANES == 0:
+        return CPU_LANES
+    return size
+
+
 @eqx.filter_jit
 def _solve_batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
-    # Naming the batch axis lets ESGRA keep its re-linearisation a branch under vmap (ESGRA.batch_axis).
+    # ESGRA's flat loop with the batch axis named: the cases do not wait for each other's nested loops,
+    # and the re-linearisations are batched (ESGRA.loop, ESGRA.batch_axis).
     solver = dataclasses.replace(solver, batch_axis=_BATCH_AXIS, loop="flat")
-    batched = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
+    vmapped = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
+    size = z0.shape[0]
+    lanes = _lanes(size)
+
+    def batched(values, z0):
+        if lanes == size:
+            return vmapped(tp, values, z0, solver)
+        groups = jax.tree.map(lambda a: a.reshape(size // lanes, lanes, *a.shape[1:]), (values, z0))
+        out = lax.map(lambda g: vmapped(tp, g[0], g[1], solver), groups)
+        return jax.tree.map(lambda a: a.reshape(size, *a.shape[2:]), out)
+
     if jax.default_backend() == "cpu":
         # jaxlib 0.10.2 can deadlock on batched CPU Choleskys (see _workarounds); GPUs keep cuSOLVER's
         # batched factorisation.
         with sequential_batched_cholesky():
-            return batched(tp, values, z0, solver)
-    return batched(tp, values, z0, solver)
+            return batched(values, z0)
+    return batched(values, z0)
 
 
 def batch_mesh() -> Mesh:
