@@ -670,8 +670,9 @@ def _iteration_end(opts: ESGRA, s: _Restoration, it: _Iteration, max_steps, stal
     )
 
 
-def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, stall_ratio, probe):
-    """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from z.
+def _restore(fn, opts: ESGRA, lb, ub, start: _Restoration, max_steps, stall_ratio, probe):
+    """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from `start`
+    (`_restoration_start`).
 
     beta starts at 1 (capped so that z stays in the box) and is halved until P decreases. Variables held by
     the caller stay held; a free variable that a correction would push out through its bound becomes held
@@ -701,8 +702,7 @@ def _restore(fn, opts: ESGRA, lb, ub, z, jac, factor, free, refresh, max_steps, 
         it = lax.while_loop(lambda it: _more_trials(s, it), trial, it)
         return _iteration_end(opts, s, it, max_steps, stall_ratio, probe)
 
-    state = _restoration_start(z, jac, factor, free, refresh)
-    return lax.while_loop(lambda s: ~s.done, body, state)
+    return lax.while_loop(lambda s: ~s.done, body, start)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -1028,11 +1028,8 @@ def _step(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     c = _cycle(opts, lb, ub, s)
 
     def attempt(a: _Attempts) -> _Attempts:
-        rs = _attempt_restoration(s, c, a)
         probe = a.tries < c.probes
-        rs = _restore(
-            fn, opts, lb, ub, rs.z, rs.jac, rs.factor, rs.free, rs.refresh, c.max_steps, c.stall_ratio, probe
-        )
+        rs = _restore(fn, opts, lb, ub, _attempt_restoration(s, c, a), c.max_steps, c.stall_ratio, probe)
         return _attempt_end(fn, s, c, a, rs)
 
     a = lax.while_loop(lambda a: _more_attempts(a, c), attempt, _first_attempt(s, c))

@@ -111,9 +111,6 @@ class ColoredJacobian(eqx.Module):
     """Seeds and sparsity pattern of a column-coloured sparse Jacobian."""
 
     seeds: Array  # (K, n) one row per colour
-    rows: Array  # (nnz,)
-    cols: Array  # (nnz,)
-    colors: Array  # (nnz,) colour of each nonzero's column
     color_of_col: Array  # (n,) colour of each column
     pattern: Array  # (num_rows, n) bool: the structurally nonzero entries
     num_rows: int = eqx.field(static=True)
@@ -159,10 +156,7 @@ def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
     pattern[rows, cols] = True
     return ColoredJacobian(
         jnp.asarray(seeds),
-        jnp.asarray(rows, dtype=jnp.int32),
-        jnp.asarray(cols, dtype=jnp.int32),
-        jnp.asarray(color[cols], dtype=jnp.int32),
-        jnp.asarray(np.maximum(color, 0), dtype=jnp.int32),
+        jnp.asarray(color, dtype=jnp.int32),
         jnp.asarray(pattern),
         len(row_cols),
     )
