@@ -10,15 +10,15 @@ from __future__ import annotations
 
 import time
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .nlp import ESGRA, aot_compile, minimize
-from .problem import Boundary, PhaseHistory, Problem, simulate_phases
+from ._cache import compile_program, recorded_programs
+from .nlp import ESGRA, compiler_options, minimize
+from .problem import Boundary, Problem, simulate_phases
 from .problem._simulate import make_boundary
 from .transcription import HermiteSimpson, Trajectory, TranscribedProblem, transcribe
 from .transcription._base import AbstractTranscription
@@ -32,7 +32,11 @@ class OCPSolution(eqx.Module):
         z, z_guess: the optimal and the initial decision vectors (non-dimensional).
         result: the NLP solver's Solution (status, cycles, multipliers, history).
         trajectory, guess: the optimal and the initial trajectories in physical units.
-        compile_s, solve_s: compile time and warm solve time [s].
+        compile_s, solve_s: time to get the compiled solve (trace, lower and compile, or load it from
+            the cache) and the solve's run time [s].
+        programs: per compiled program of the solve ("simulate" for the guess, "solve"), a tuple
+            (name, source, lower_s, compile_s); source "compiled", "loaded" (from the cache),
+            "recompiled" (stored program loaded, XLA executable compiled) or "memory".
     """
 
     transcribed: TranscribedProblem
@@ -43,6 +47,7 @@ class OCPSolution(eqx.Module):
     guess: Trajectory
     compile_s: float = eqx.field(static=True)
     solve_s: float = eqx.field(static=True)
+    programs: tuple = eqx.field(static=True, default=())
 
     @property
     def problem(self) -> Problem:
@@ -61,8 +66,10 @@ class OCPSolution(eqx.Module):
         return int(self.result.iterations)
 
 
-def _run(nlp, z0, solver):
-    return minimize(nlp, z0, solver=solver, throw=False)
+def _run(tp: TranscribedProblem, z0, solver):
+    # One program: the solve and the unpacking of its result and of its guess.
+    result = minimize(tp.nlp, z0, solver=solver, throw=False)
+    return result, tp.unpack(result.x), tp.unpack(z0)
 
 
 def solve(
@@ -90,19 +97,41 @@ def solve(
     transcription = HermiteSimpson(segments=20) if transcription is None else transcription
     solver = ESGRA() if solver is None else solver
     tp = transcribe(problem, transcription)
-    z0 = tp.guess() if guess is None else jnp.asarray(guess, dtype=float)
-    nlp = tp.nlp
+    programs = []
+    if guess is None:
+        with recorded_programs(programs):
+            z0 = tp.guess()
+    else:
+        z0 = np.asarray(guess, dtype=float)
+    program = compile_program("solve", _run, tp, z0, solver, compiler_options=compiler_options())
+    programs.append((program.name, program.source, program.lower_s, program.compile_s))
     t = time.perf_counter()
-    compiled = aot_compile(eqx.filter_jit(_run), nlp, z0, solver)
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    result = compiled(nlp, z0, solver)
+    result, trajectory, guess_trajectory = program(tp, z0, solver)
     jax.block_until_ready(result.x)
     solve_s = time.perf_counter() - t
-    out = OCPSolution(tp, result.x, z0, result, tp.unpack(result.x), tp.unpack(z0), compile_s, solve_s)
+    out = OCPSolution(
+        tp,
+        result.x,
+        jnp.asarray(z0),
+        result,
+        trajectory,
+        guess_trajectory,
+        program.lower_s + program.compile_s,
+        solve_s,
+        _merged(programs),
+    )
     if throw and not out.success:
         raise RuntimeError(f"solve did not converge: {out.status}")
     return out
+
+
+def _merged(programs: list) -> tuple:
+    # A program run several times (the guess's fixed-point passes) is listed once, with its first source.
+    seen = {}
+    for name, source, lower_s, compile_s in programs:
+        if name not in seen:
+            seen[name] = (name, source, lower_s, compile_s)
+    return tuple(seen.values())
 
 
 class Resimulation(eqx.Module):
@@ -134,6 +163,10 @@ def simulate(
 ) -> Resimulation:
     """Re-integrate the control laws of a solution with diffrax (Dopri8), independent of the mesh.
 
+    Traceable (the sweeps call it inside their vmapped solve); called on concrete values it runs two
+    compiled programs from the cache: the integration, shared with the forward-simulated guess of the
+    same mesh, and the constraint residuals.
+
     Arguments:
         problem: the problem.
         solution: an OCPSolution or a Trajectory (its durations, parameters and law parameters are used;
@@ -145,7 +178,7 @@ def simulate(
         Resimulation with the constraint residuals on the re-simulated trajectory.
     """
     traj = solution.trajectory if isinstance(solution, OCPSolution) else solution
-    taus = tuple(jnp.linspace(0.0, 1.0, points) for _ in problem.phases)
+    taus = tuple(np.linspace(0.0, 1.0, points) for _ in problem.phases)
     hist, ok = simulate_phases(
         problem,
         traj.durations,
@@ -155,26 +188,26 @@ def simulate(
         taus,
         rtol=rtol,
         atol=atol,
-        solver=diffrax.Dopri8(),
-        max_steps=100_000,
+        # The guess of this mesh saved at these points too: the same compiled program.
+        mesh_points=tuple(int(np.shape(ph.t)[0]) for ph in traj.phases),
     )
-    b = _boundary(problem, hist, traj)
-    eq = jnp.atleast_1d(problem.equality(b)) if problem.equality is not None else jnp.zeros(0)
-    ineq = jnp.atleast_1d(problem.inequality(b)) if problem.inequality is not None else jnp.zeros(0)
-    err = jnp.stack([h.x[-1] - ph.x[-1] for h, ph in zip(hist, traj.phases, strict=True)])
+    traced = isinstance(hist[0].t, jax.core.Tracer)
+    xp = jnp if traced else np
+    ends = [xp.stack([h.t[0] for h in hist]), xp.stack([h.t[-1] for h in hist])]
+    ends += [xp.stack([h.x[0] for h in hist]), xp.stack([h.x[-1] for h in hist])]
+    args = (problem, *ends, traj.law_params, traj.p)
+    check = _constraints if traced else compile_program("resimulation_constraints", _constraints, *args)
+    b, eq, ineq = check(*args)
+    err = xp.stack([h.x[-1] - xp.asarray(ph.x[-1]) for h, ph in zip(hist, traj.phases, strict=True)])
     return Resimulation(hist, b, eq, ineq, err, ok)
 
 
-def _boundary(problem: Problem, hist: list[PhaseHistory], traj: Trajectory) -> Boundary:
-    return make_boundary(
-        problem,
-        jnp.stack([h.t[0] for h in hist]),
-        jnp.stack([h.t[-1] for h in hist]),
-        jnp.stack([h.x[0] for h in hist]),
-        jnp.stack([h.x[-1] for h in hist]),
-        traj.law_params,
-        traj.p,
-    )
+def _constraints(problem: Problem, t_start, t_end, x_start, x_end, law_params, p):
+    """The Boundary of a re-simulated trajectory and the problem's equality and inequality residuals."""
+    b = make_boundary(problem, t_start, t_end, x_start, x_end, law_params, p)
+    eq = jnp.atleast_1d(problem.equality(b)) if problem.equality is not None else jnp.zeros(0)
+    ineq = jnp.atleast_1d(problem.inequality(b)) if problem.inequality is not None else jnp.zeros(0)
+    return b, eq, ineq
 
 
 def history_arrays(result) -> dict[str, np.ndarray]:

@@ -162,7 +162,9 @@ class Problem(eqx.Module):
         if self.state_scale.shape != (n,) or not bool(jnp.all(self.state_scale > 0)):
             raise ValueError(f"state_scale must be {n} positive values; got {self.state_scale}.")
         p = self.parameter_values()
-        for ph in self.phases:
+        # Phases of one group share their dynamics' structure: one shape check serves them all.
+        checked = {group[0] for group in _group_phases(self.phases)}
+        for i, ph in enumerate(self.phases):
             if len(ph.controls) != m:
                 raise ValueError(
                     f"phase '{ph.name}' has {len(ph.controls)} control laws but the problem has {m} "
@@ -183,6 +185,8 @@ class Problem(eqx.Module):
                         f"phase '{ph.name}': duration guess {ph.duration} must lie in duration_bounds "
                         f"{ph.duration_bounds} with lower >= 0."
                     )
+            if i not in checked:
+                continue
             out = jax.eval_shape(ph.dynamics, 0.0, self.x0, jnp.zeros(m), p)
             if getattr(out, "shape", None) != (n,):
                 raise ValueError(
@@ -254,6 +258,37 @@ class Problem(eqx.Module):
             self.time_scale,
             self.control_continuity,
         )
+
+
+def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:
+    """Phases whose dynamics share one pytree structure (same static data, same array shapes).
+
+    The dynamics of a group are stacked and evaluated in one vmapped call, so the compiled program holds
+    one copy of the dynamics per group instead of one per phase (VLM-1: one instead of seven).
+    """
+    return _group_phases(problem.phases)
+
+
+def _group_phases(phases) -> tuple[tuple[int, ...], ...]:
+    groups: dict = {}
+    for i, ph in enumerate(phases):
+        leaves, treedef = jax.tree_util.tree_flatten(ph.dynamics)
+        key_leaves = []
+        for leaf in leaves:
+            if eqx.is_array(leaf):
+                key_leaves.append(("array", jnp.shape(leaf), jnp.result_type(leaf)))
+            else:
+                key_leaves.append(("value", leaf if _hashable(leaf) else id(leaf)))
+        groups.setdefault((treedef, tuple(key_leaves)), []).append(i)
+    return tuple(tuple(g) for g in groups.values())
+
+
+def _hashable(x) -> bool:
+    try:
+        hash(x)
+    except TypeError:
+        return False
+    return True
 
 
 def control_links(problem: Problem) -> list[tuple[int, int]]:

@@ -11,7 +11,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
+from jax import Array, lax
 
 from ._problem import Boundary, Problem
 
@@ -33,23 +33,26 @@ def control_values(problem: Problem, i: int, law_params, tau, t, x, p) -> Array:
     return jnp.stack([law.value(law_params[c], tau, t, x, p) for c, law in enumerate(laws)])
 
 
-def _phase_vector_field(problem: Problem, i: int):
-    dynamics = problem.phases[i].dynamics
-    scale = problem.state_scale
-
-    def field(s, y, args):
-        # Integration runs in normalised phase time s in [0, 1] and in scaled states, so one tolerance
-        # fits every component and a free duration enters only as a factor.
-        t_start, duration, law_params, p = args
-        t = t_start + duration * s
-        x = y * scale
-        u = control_values(problem, i, law_params, s, t, x, p)
-        return duration * dynamics(t, x, u, p) / scale
-
-    return field
+# The forward-simulated guess and the re-simulation of an optimum share one compiled program: the same
+# integrator and step limit, and one grid of saved points (`save_grid`: the union of the transcription's
+# mesh points and SAVED_POINTS uniform points, in normalised phase time). Each keeps the points it asked for.
+INTEGRATOR = diffrax.Dopri8()
+MAX_STEPS = 100_000
+SAVED_POINTS = 201
 
 
-@eqx.filter_jit
+def save_grid(save_taus, mesh_points=None) -> np.ndarray:
+    """The sorted union of every phase's `save_taus`, the uniform mesh points and SAVED_POINTS points.
+
+    Arguments:
+        save_taus: per phase, the normalised times wanted.
+        mesh_points: per phase, the number of (uniform) mesh points of the transcription, or None.
+    """
+    parts = [np.asarray(t, dtype=float) for t in save_taus] + [np.linspace(0.0, 1.0, SAVED_POINTS)]
+    parts += [np.linspace(0.0, 1.0, k) for k in mesh_points or ()]
+    return np.unique(np.concatenate(parts))
+
+
 def simulate_phases(
     problem: Problem,
     durations: Array,
@@ -60,9 +63,13 @@ def simulate_phases(
     rtol: float = 1e-9,
     atol: float = 1e-11,
     solver: diffrax.AbstractSolver | None = None,
-    max_steps: int = 20_000,
+    max_steps: int = MAX_STEPS,
+    mesh_points: tuple[int, ...] | None = None,
 ) -> tuple[list[PhaseHistory], Array]:
     """Integrate all phases in order from x0 under the control laws.
+
+    Called with concrete arrays it runs one compiled program for all phases (kept in the cache, see
+    `stagejax._cache`); called inside a trace (jit, vmap) it becomes part of the caller's program.
 
     Arguments:
         problem: the problem.
@@ -70,43 +77,138 @@ def simulate_phases(
         law_params: per phase, per channel, the law parameter arrays.
         p: the parameter dict.
         x0: initial state (physical units).
-        save_taus: per phase, the normalised times in [0, 1] at which to save (must include 1 last).
-        rtol, atol: tolerances of the adaptive step control (on scaled states).
-        solver: diffrax solver; default Tsit5.
-        max_steps: step limit per phase.
+        save_taus: per phase, the normalised times in [0, 1] at which to save (0 first, 1 last).
+        rtol, atol: tolerances of the adaptive step control (on scaled states); runtime values.
+        solver: diffrax solver; default Dopri8 (`INTEGRATOR`).
+        max_steps: step limit of each integration between two saved points.
+        mesh_points: per phase, the number of uniform mesh points of a transcription; the saved grid
+            includes them, so that the guess and the re-simulation of one mesh share a program.
 
     Returns:
         The per-phase histories, and (P,) booleans: whether each phase integrated successfully.
     """
-    solver = diffrax.Tsit5() if solver is None else solver
-    histories, codes = [], []
-    t_start = jnp.asarray(problem.t0, dtype=float)
-    y = x0 / problem.state_scale
-    for i, ph in enumerate(problem.phases):
-        taus = jnp.asarray(save_taus[i], dtype=float)
-        sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(_phase_vector_field(problem, i)),
-            solver,
-            t0=0.0,
-            t1=1.0,
-            dt0=None,
-            y0=y,
-            args=(t_start, durations[i], law_params[i], p),
-            saveat=diffrax.SaveAt(ts=taus),
-            stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-            max_steps=max_steps,
-            throw=False,
-        )
-        xs = sol.ys * problem.state_scale
-        ts = t_start + durations[i] * taus
-        us = jax.vmap(lambda tau, t, x, i=i: control_values(problem, i, law_params[i], tau, t, x, p))(
-            taus, ts, xs
-        )
-        histories.append(PhaseHistory(ph.name, ts, xs, us))
-        codes.append(sol.result == diffrax.RESULTS.successful)
-        y = sol.ys[-1]
-        t_start = t_start + durations[i]
-    return histories, jnp.stack(codes)
+    solver = INTEGRATOR if solver is None else solver
+    grid = save_grid(save_taus, mesh_points)
+    ts, xs, us, ok = _run(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_steps)
+    if not isinstance(ts, jax.core.Tracer):
+        # Picked on the host: eager JAX would compile a program for every slice.
+        ts, xs, us = np.asarray(ts), np.asarray(xs), np.asarray(us)
+    hist = []
+    for i, (ph, taus) in enumerate(zip(problem.phases, save_taus, strict=True)):
+        index = np.searchsorted(grid, np.asarray(taus, dtype=float))
+        hist.append(PhaseHistory(ph.name, ts[i, index], xs[i, index], us[i, index]))
+    return hist, ok
+
+
+def _run(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_steps):
+    leaves = jax.tree.leaves((durations, law_params, p, x0, rtol, atol))
+    if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
+        tol = (jnp.asarray(rtol, float), jnp.asarray(atol, float))
+        return integrate_phases(problem, durations, law_params, p, x0, grid, *tol, solver, max_steps)
+    from .._cache import compile_program
+
+    args = (problem, _as_arrays(durations), _as_arrays(law_params), _as_arrays(p), _as_arrays(x0), grid)
+    args += (np.asarray(rtol, dtype=float), np.asarray(atol, dtype=float), solver, max_steps)
+    return compile_program("simulate", integrate_phases, *args)(*args)
+
+
+def _as_arrays(tree):
+    # One structure for every caller (NumPy or JAX arrays, Python floats): float64 NumPy arrays.
+    return jax.tree.map(lambda a: np.asarray(a, dtype=float), tree)
+
+
+def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_steps):
+    """Integrate every phase under its control laws, saving at the normalised times `grid` (traceable).
+
+    One diffrax solve per interval of the grid, in a scan over the intervals inside a scan over the
+    phases; the phase index selects the phase's control laws (a switch) and its dynamics (stacked by
+    structure, as in the transcriptions). So the program holds one integrator whatever the number of
+    phases, and the grid, the tolerances and every number of the problem are runtime inputs. (Saving
+    with `SaveAt(ts=...)` instead would put host callbacks, diffrax's checks of the times, into the
+    program, and a program with callbacks cannot be stored.)
+
+    Arguments:
+        grid: (K,) increasing normalised save times, from 0 to 1.
+        rtol, atol: scalar tolerances.
+        Other arguments as in `simulate_phases`.
+
+    Returns:
+        ts (P, K), xs (P, K, n), us (P, K, m), ok (P,).
+    """
+    from ._problem import phase_groups
+
+    scale = problem.state_scale
+    P = len(problem.phases)
+    groups = phase_groups(problem)
+    group_of, member_of = np.zeros(P, int), np.zeros(P, int)
+    for g, group in enumerate(groups):
+        for j, i in enumerate(group):
+            group_of[i], member_of[i] = g, j
+    stacked = []
+    for group in groups:
+        dyns = [problem.phases[i].dynamics for i in group]
+        arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(d, eqx.is_array) for d in dyns])
+        stacked.append((arrays, eqx.filter(dyns[0], eqx.is_array, inverse=True)))
+
+    def dynamics(i, t, x, u):
+        def branch(g):
+            arrays, static = stacked[g]
+            return lambda j, t, x, u: eqx.combine(jax.tree.map(lambda a: a[j], arrays), static)(t, x, u, p)
+
+        j = jnp.asarray(member_of)[i]
+        if len(groups) == 1:
+            return branch(0)(j, t, x, u)
+        return lax.switch(jnp.asarray(group_of)[i], [branch(g) for g in range(len(groups))], j, t, x, u)
+
+    def controls(i, s, t, x):
+        if problem.num_controls == 0:
+            return jnp.zeros(0)
+        branches = [
+            lambda s, t, x, k=k: control_values(problem, k, law_params[k], s, t, x, p) for k in range(P)
+        ]
+        return lax.switch(i, branches, s, t, x)
+
+    def field(s, y, args):
+        # Normalised phase time s in [0, 1] and scaled states: one tolerance fits every component and a
+        # free duration enters only as a factor.
+        i, t_start, duration = args
+        t = t_start + duration * s
+        x = y * scale
+        return duration * dynamics(i, t, x, controls(i, s, t, x)) / scale
+
+    durations = jnp.asarray(durations, dtype=float)
+    grid = jnp.asarray(grid, dtype=float)
+    term = diffrax.ODETerm(field)
+    controller = diffrax.PIDController(rtol=rtol, atol=atol)
+
+    def phase(carry, i):
+        y, t_start = carry
+        args = (i, t_start, durations[i])
+
+        def interval(y, k):
+            sol = diffrax.diffeqsolve(
+                term,
+                solver,
+                t0=grid[k],
+                t1=grid[k + 1],
+                dt0=None,
+                y0=y,
+                args=args,
+                stepsize_controller=controller,
+                max_steps=max_steps,
+                throw=False,
+            )
+            return sol.ys[-1], (sol.ys[-1], sol.result == diffrax.RESULTS.successful)
+
+        y_end, (ys, oks) = lax.scan(interval, y, jnp.arange(grid.shape[0] - 1))
+        xs = jnp.concatenate([y[None], ys]) * scale
+        ts = t_start + durations[i] * grid
+        us = jax.vmap(lambda s, t, x: controls(i, s, t, x))(grid, ts, xs)
+        return (y_end, t_start + durations[i]), (ts, xs, us, jnp.all(oks))
+
+    start = (jnp.asarray(x0, dtype=float) / scale, jnp.asarray(problem.t0, dtype=float))
+    _, (ts, xs, us, ok) = lax.scan(phase, start, jnp.arange(P))
+    return ts, xs, us, ok
 
 
 def guess_parameters(problem: Problem, nodes: list[int]):

@@ -31,7 +31,7 @@ from jax import Array
 
 from ..nlp._gram import GramStructure, gram_structure
 from ..problem._laws import Free
-from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess
+from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess, phase_groups
 from ..problem._simulate import PhaseHistory, control_values, guess_parameters, make_boundary, simulate_phases
 
 
@@ -160,33 +160,6 @@ def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
         jnp.asarray(pattern),
         len(row_cols),
     )
-
-
-def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:
-    """Phases whose dynamics share one pytree structure (same static data, same array shapes).
-
-    The dynamics of a group are stacked and evaluated in one vmapped call, so the compiled program holds
-    one copy of the dynamics per group instead of one per phase (VLM-1: one instead of seven).
-    """
-    groups: dict = {}
-    for i, ph in enumerate(problem.phases):
-        leaves, treedef = jax.tree_util.tree_flatten(ph.dynamics)
-        key_leaves = []
-        for leaf in leaves:
-            if eqx.is_array(leaf):
-                key_leaves.append(("array", jnp.shape(leaf), jnp.result_type(leaf)))
-            else:
-                key_leaves.append(("value", leaf if _hashable(leaf) else id(leaf)))
-        groups.setdefault((treedef, tuple(key_leaves)), []).append(i)
-    return tuple(tuple(g) for g in groups.values())
-
-
-def _hashable(x) -> bool:
-    try:
-        hash(x)
-    except TypeError:
-        return False
-    return True
 
 
 def eval_dynamics(problem: Problem, groups, ts: list, xs: list, us: list, p: dict) -> list:
@@ -374,18 +347,30 @@ class TranscribedProblem(eqx.Module):
 
     # -- conversions ------------------------------------------------------------------------------
     def encode(self, durations, p: dict, law_params, states) -> Array:
-        """The decision vector of a trajectory given in physical units (inverse of `decode`)."""
+        """The decision vector of a trajectory given in physical units (inverse of `decode`).
+
+        With concrete inputs it is computed in NumPy (no eager JAX on the path to a solve).
+        """
         lay, prob = self.layout, self.problem
-        parts = [jnp.asarray([durations[i] / prob.time_scale for i in lay.free_durations], dtype=float)]
+        traced = any(
+            isinstance(a, jax.core.Tracer) for a in jax.tree.leaves((durations, p, law_params, states))
+        )
+        xp = jnp if traced else np
+        if not traced:
+            durations, p, law_params, states = jax.tree.map(np.asarray, (durations, p, law_params, states))
+        time_scale, state_scale = xp.asarray(prob.time_scale), xp.asarray(prob.state_scale)
+        parts = [xp.asarray([durations[i] / time_scale for i in lay.free_durations], dtype=float)]
         parts.append(
-            jnp.asarray([p[par.name] / par.scale for par in prob.parameters if par.free], dtype=float)
+            xp.asarray(
+                [p[par.name] / xp.asarray(par.scale) for par in prob.parameters if par.free], dtype=float
+            )
         )
         for per in law_params:
             for a in per:
-                parts.append(jnp.asarray(a, dtype=float).ravel())
+                parts.append(xp.asarray(a, dtype=float).ravel())
         for X in states:
-            parts.append((jnp.asarray(X) / prob.state_scale).ravel())
-        return jnp.concatenate(parts)
+            parts.append((xp.asarray(X) / state_scale).ravel())
+        return jnp.asarray(xp.concatenate(parts))
 
     def unpack(self, z: Array) -> Trajectory:
         """The trajectory (times, states, controls per phase) in physical units."""
@@ -404,16 +389,17 @@ class TranscribedProblem(eqx.Module):
     def guess(self, passes: int = 6) -> Array:
         """Initial guess: a forward simulation of the control laws' guessed parameters (diffrax).
 
-        Before the final simulation, `passes` fixed-point passes make the guessed controls continuous
+        The simulation is the re-simulation's program (`simulate_phases`: Dopri8, rtol 1e-9 and atol
+        1e-11 on the scaled states here), compiled once. Before the final simulation, `passes` fixed-point passes make the guessed controls continuous
         across phases (e.g. the end of a linear pitch-over set to the gravity-turn angle that follows).
         """
         prob, lay = self.problem, self.layout
         nodes = [s + 1 for s in lay.segments]
         durations, law_params, p = guess_parameters(prob, nodes)
-        taus = tuple(jnp.asarray(self.method.point_taus(s)) for s in lay.segments)
+        taus = tuple(np.asarray(self.method.point_taus(s)) for s in lay.segments)
 
         def run(params):
-            hist, _ = simulate_phases(prob, jnp.asarray(durations), params, p, prob.x0, taus)
+            hist, _ = simulate_phases(prob, durations, params, p, prob.x0, taus, mesh_points=lay.points)
             return hist
 
         for _ in range(passes):

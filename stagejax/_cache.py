@@ -1,0 +1,422 @@
+"""Compiled programs that outlive the process: JAX's persistent compilation cache plus stored programs.
+
+Two layers, both in one cache directory:
+
+- `xla/`: JAX's persistent compilation cache. XLA executables keyed by the lowered program itself (its
+  StableHLO, the compiler options, the backend and jaxlib version), so a hit is always the same program.
+- `programs/`: stagejax's stored programs. Tracing and lowering a solve costs seconds before XLA even
+  starts, and the JAX cache cannot skip it (its key is the lowered program). A stored program is the
+  lowered program serialised with `jax.export`, keyed by a fingerprint of everything that decides the
+  program without tracing it: the shapes and dtypes of the array arguments, every non-array value the
+  trace reads (the static structure, Python numbers, option objects), the code of the functions involved,
+  the stagejax source and the versions of its libraries. Numbers held in arrays (vehicle data, targets,
+  grid values) are arguments, not part of the key: one program serves every data file of one structure.
+
+Only functions whose code the fingerprint can vouch for are stored: functions, classes and modules of
+stagejax and of the libraries it is built on (their source is pinned by the stagejax source digest and the
+library versions). A problem built from a user's own functions is traced every time and still finds its
+XLA executable in the JAX cache.
+
+The directory is `$STAGEJAX_CACHE_DIR`, else `$XDG_CACHE_HOME/stagejax`, else `~/.cache/stagejax`;
+`STAGEJAX_CACHE_DIR=off` turns both layers off. An unwritable directory, a full disk or a corrupt entry
+gives one warning and a run without that entry, never a failure or a different result.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import dataclasses
+import enum
+import functools
+import hashlib
+import importlib.metadata
+import os
+import pickle
+import sys
+import threading
+import time
+import types
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+
+__all__ = ["cache_dir", "compile_program", "enable_cache", "recorded_programs", "CompiledProgram"]
+
+ENV = "STAGEJAX_CACHE_DIR"
+# Libraries whose code may appear in a fingerprinted structure: their versions enter the key.
+_LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "lineax", "optimistix", "numpy")
+_TRUSTED = ("stagejax", *_LIBRARIES, "builtins", "math", "functools", "operator", "jaxtyping", "ml_dtypes")
+# Programs kept in memory per process (each holds a loaded XLA executable).
+_MEMORY_SIZE = 32
+
+_lock = threading.Lock()
+_state: dict = {"dir": None, "checked": False, "warned": set()}
+_memory: collections.OrderedDict = collections.OrderedDict()
+_recorders: list[list] = []
+
+
+def cache_dir() -> Path | None:
+    """The cache directory stagejax uses, or None when `STAGEJAX_CACHE_DIR=off`."""
+    value = os.environ.get(ENV, "").strip()
+    if value.lower() == "off":
+        return None
+    if value:
+        return Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME", "").strip()
+    return (Path(base) if base else Path.home() / ".cache") / "stagejax"
+
+
+def _warn_once(what: str, message: str) -> None:
+    if what not in _state["warned"]:
+        _state["warned"].add(what)
+        warnings.warn(f"stagejax cache: {message}", RuntimeWarning, stacklevel=3)
+
+
+def enable_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache in stagejax's cache directory (idempotent).
+
+    A JAX cache directory the user configured (`JAX_COMPILATION_CACHE_DIR` or `jax.config`) is left as it
+    is; stagejax's stored programs still go to its own directory.
+
+    Returns:
+        The cache directory in use, or None when the cache is off or the directory is not writable.
+    """
+    with _lock:
+        if _state["checked"]:
+            return _state["dir"]
+        _state["checked"] = True
+        path = cache_dir()
+        if path is None:
+            return None
+        try:
+            (path / "programs").mkdir(parents=True, exist_ok=True)
+            (path / "xla").mkdir(parents=True, exist_ok=True)
+            probe = path / "programs" / f".probe-{os.getpid()}"
+            probe.write_bytes(b"ok")
+            probe.unlink()
+        except OSError as err:
+            _warn_once("dir", f"{path} is not writable ({err}); running without the cache.")
+            return None
+        if not jax.config.jax_compilation_cache_dir:
+            jax.config.update("jax_compilation_cache_dir", str(path / "xla"))
+            # Every compiled program of a solve is worth keeping; the many tiny ones take < 0.1 s.
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+            from jax._src import compilation_cache
+
+            # JAX decides once per process whether its cache is in use; a compile before this call
+            # (the user's own, say) would have decided "no".
+            compilation_cache.reset_cache()
+        _state["dir"] = path
+        return path
+
+
+# -- fingerprints ------------------------------------------------------------------------------------
+
+
+class _Untrusted(Exception):
+    """The structure holds something whose behaviour a fingerprint cannot vouch for."""
+
+
+def _trusted_module(name: str | None) -> bool:
+    root = (name or "").split(".")[0]
+    return root in _TRUSTED
+
+
+@functools.cache
+def _environment_digest() -> str:
+    h = hashlib.sha256()
+    package = Path(__file__).resolve().parent
+    for path in sorted(package.rglob("*.py")):
+        h.update(str(path.relative_to(package)).encode())
+        h.update(path.read_bytes())
+    for lib in _LIBRARIES:
+        try:
+            h.update(f"{lib}={importlib.metadata.version(lib)}".encode())
+        except importlib.metadata.PackageNotFoundError:
+            h.update(f"{lib}=none".encode())
+    h.update(sys.version.encode())
+    return h.hexdigest()
+
+
+def _code(code: types.CodeType, out: list) -> None:
+    out.append(("code", code.co_qualname, code.co_code, code.co_names, code.co_varnames))
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            _code(const, out)
+        else:
+            out.append(("const", repr(const)))
+
+
+def _fingerprint(obj, out: list, const: bool, seen: dict) -> None:
+    """Append tokens describing `obj` to `out`; arrays are shapes unless `const` (then values)."""
+    if obj is None or isinstance(obj, bool | int | float | complex | str | bytes):
+        out.append((type(obj).__name__, repr(obj)))
+        return
+    if isinstance(obj, jax.core.Tracer):
+        raise _Untrusted("traced value")
+    if isinstance(obj, np.ndarray | jax.Array | np.generic):
+        arr = np.asarray(obj)
+        token = ("array", arr.shape, str(arr.dtype))
+        out.append(token + ((hashlib.sha256(arr.tobytes()).hexdigest(),) if const else ()))
+        return
+    key = id(obj)
+    if key in seen:
+        out.append(("ref", seen[key]))
+        return
+    seen[key] = len(seen)
+    if isinstance(obj, tuple | list):
+        out.append((type(obj).__name__, len(obj)))
+        for item in obj:
+            _fingerprint(item, out, const, seen)
+        return
+    if isinstance(obj, dict):
+        out.append(("dict", len(obj)))
+        for k in sorted(obj, key=repr):
+            out.append(("key", repr(k)))
+            _fingerprint(obj[k], out, const, seen)
+        return
+    if isinstance(obj, enum.Enum):
+        out.append(("enum", type(obj).__module__, type(obj).__qualname__, obj.name))
+        return
+    if isinstance(obj, type):
+        if not _trusted_module(obj.__module__):
+            raise _Untrusted(f"class {obj.__qualname__} of {obj.__module__}")
+        out.append(("class", obj.__module__, obj.__qualname__))
+        return
+    if isinstance(obj, types.FunctionType):
+        if not _trusted_module(obj.__module__):
+            raise _Untrusted(f"function {obj.__qualname__} of {obj.__module__}")
+        out.append(("function", obj.__module__, obj.__qualname__))
+        _code(obj.__code__, out)
+        for part in (obj.__defaults__, obj.__kwdefaults__):
+            _fingerprint(part, out, True, seen)
+        for cell in obj.__closure__ or ():
+            _fingerprint(cell.cell_contents, out, True, seen)
+        return
+    if isinstance(obj, types.MethodType):
+        _fingerprint(obj.__func__, out, const, seen)
+        _fingerprint(obj.__self__, out, const, seen)
+        return
+    if isinstance(obj, functools.partial):
+        out.append(("partial",))
+        _fingerprint(obj.func, out, True, seen)
+        _fingerprint(obj.args, out, True, seen)
+        _fingerprint(obj.keywords, out, True, seen)
+        return
+    if isinstance(obj, types.BuiltinFunctionType | np.ufunc):
+        module = getattr(obj, "__module__", None) or "builtins"
+        if not _trusted_module(module):
+            raise _Untrusted(f"builtin {obj!r}")
+        out.append(("builtin", module, getattr(obj, "__qualname__", repr(obj))))
+        return
+    cls = type(obj)
+    if dataclasses.is_dataclass(obj) and _trusted_module(cls.__module__):
+        # eqx.Module and plain dataclasses: the class, then every field; a static field is baked into
+        # the program, so arrays there count by value.
+        _fingerprint(cls, out, const, seen)
+        for field in dataclasses.fields(obj):
+            static = const or bool(field.metadata.get("static", False))
+            out.append(("field", field.name))
+            _fingerprint(getattr(obj, field.name), out, static, seen)
+        return
+    if callable(obj) and _trusted_module(getattr(obj, "__module__", None)):
+        # Compiled JAX functions (jnp.sin, ...) and other library callables: their name and the version.
+        out.append(("callable", cls.__module__, cls.__qualname__, getattr(obj, "__qualname__", "")))
+        wrapped = getattr(obj, "__wrapped__", None)
+        if isinstance(wrapped, types.FunctionType):
+            _fingerprint(wrapped, out, True, seen)
+        return
+    raise _Untrusted(f"{cls.__module__}.{cls.__qualname__}")
+
+
+def fingerprint(name: str, fn: Callable, args: tuple, options: dict | None) -> str | None:
+    """The stored-program key of `fn(*args)`, or None when the structure holds unvouched code."""
+    out: list = [("name", name), ("env", _environment_digest()), ("backend", jax.default_backend())]
+    out.append(("x64", bool(jax.config.jax_enable_x64)))
+    out.append(("options", tuple(sorted((options or {}).items()))))
+    try:
+        _fingerprint(fn, out, True, {})
+        _fingerprint(args, out, False, {})
+    except _Untrusted:
+        return None
+    return hashlib.sha256(repr(out).encode()).hexdigest()
+
+
+# -- programs ------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class CompiledProgram:
+    """A compiled program for one structure of arguments; call it with arguments of that structure.
+
+    Attributes:
+        name: what it computes ("solve", "simulate", ...).
+        source: "loaded" (stored program and XLA executable from the cache), "recompiled" (stored
+            program loaded, XLA executable compiled), "compiled" (traced, lowered and compiled in this
+            process) or "memory" (compiled earlier in this process).
+        lower_s: seconds spent tracing and lowering (or loading the stored program).
+        compile_s: seconds spent in XLA compilation (or loading its executable from the cache).
+    """
+
+    name: str
+    source: str
+    lower_s: float
+    compile_s: float
+    _executable: Callable
+    _static_args: object
+    _args_tree: object
+    _out: tuple
+
+    def __call__(self, *args):
+        dyn, _ = eqx.partition(args, eqx.is_array)
+        leaves, tree = jax.tree.flatten(dyn)
+        if tree != self._args_tree:
+            raise ValueError(f"program {self.name!r} was compiled for other arguments: {tree}")
+        out_leaves = self._executable(*leaves)
+        out_tree, out_static = self._out
+        return eqx.combine(jax.tree.unflatten(out_tree, out_leaves), out_static)
+
+    def with_source(self, source: str) -> CompiledProgram:
+        return dataclasses.replace(self, source=source, lower_s=0.0, compile_s=0.0)
+
+
+class _XlaHits:
+    """Counts JAX's persistent-cache hits while a compile runs (JAX reports them as monitoring events)."""
+
+    def __init__(self):
+        self.hits = 0
+
+    def __call__(self, event: str, **_):
+        if event == "/jax/compilation_cache/cache_hits":
+            self.hits += 1
+
+
+def _xla_compile(exported, leaves, options):
+    counter = _XlaHits()
+    jax.monitoring.register_event_listener(counter)
+    try:
+        lowered = jax.jit(exported.call).lower(*leaves)
+        try:
+            compiled = lowered.compile(compiler_options=options)
+        except Exception as err:  # an option this jaxlib does not know: XLA's defaults
+            if options and "compiler_options" in str(err):
+                compiled = lowered.compile()
+            else:
+                raise
+    finally:
+        jax.monitoring.unregister_event_listener(counter)
+    return compiled, counter.hits > 0
+
+
+def _read(path: Path):
+    try:
+        with open(path, "rb") as f:
+            blob = pickle.load(f)
+        skeleton, out_static = pickle.loads(blob["out"])
+        return jax.export.deserialize(blob["exported"]), (jax.tree.structure(skeleton), out_static)
+    except FileNotFoundError:
+        return None
+    except Exception as err:  # a truncated or foreign file: recompile and overwrite it
+        _warn_once(f"read:{path.name}", f"ignoring the unreadable stored program {path} ({err}).")
+        return None
+
+
+def _write(path: Path, exported, out) -> None:
+    try:
+        # The output's structure travels as a skeleton (the PyTree with placeholder leaves): a pickled
+        # treedef need not unflatten in another process (equinox's sentinels are per process).
+        out_tree, out_static = out
+        skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
+        blob = {"exported": exported.serialize(), "out": pickle.dumps((skeleton, out_static))}
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump(blob, f)
+        os.replace(tmp, path)
+    except Exception as err:  # full disk, unpicklable output: the program still runs, uncached
+        _warn_once("write", f"could not store the program {path.name} ({err}); it is not cached.")
+
+
+@contextlib.contextmanager
+def recorded_programs(into: list):
+    """Within the block, append (name, source, lower_s, compile_s) of every program got to `into`."""
+    _recorders.append(into)
+    try:
+        yield into
+    finally:
+        _recorders.remove(into)
+
+
+def _record(program: CompiledProgram) -> CompiledProgram:
+    for into in _recorders:
+        into.append((program.name, program.source, program.lower_s, program.compile_s))
+    return program
+
+
+def compile_program(name: str, fn: Callable, *args, compiler_options: dict | None = None) -> CompiledProgram:
+    """Compile `fn(*args)` once per structure, through the stored programs and JAX's cache.
+
+    Arrays in `args` (at any depth of their PyTrees) are the program's inputs; everything else is static,
+    as with `eqx.filter_jit`.
+
+    Arguments:
+        name: a short name of what the program computes (part of the key and of the file name).
+        fn: the function; its output must be a PyTree of arrays and static values.
+        args: its arguments.
+        compiler_options: XLA compiler options of this compile.
+
+    Returns:
+        The CompiledProgram.
+    """
+    root = enable_cache()
+    dyn, static = eqx.partition(args, eqx.is_array)
+    leaves, args_tree = jax.tree.flatten(dyn)
+    leaves = [jax.numpy.asarray(leaf) for leaf in leaves]
+    key = fingerprint(name, fn, args, compiler_options)
+    if key is not None and key in _memory:
+        _memory.move_to_end(key)
+        return _record(_memory[key].with_source("memory"))
+
+    t = time.perf_counter()
+    path = root / "programs" / f"{name}-{key[:40]}.bin" if (root is not None and key is not None) else None
+    stored = _read(path) if path is not None else None
+    if stored is None:
+        box = {}
+
+        def flat(*flat_leaves):
+            a = eqx.combine(jax.tree.unflatten(args_tree, flat_leaves), static)
+            out_dyn, out_static = eqx.partition(fn(*a), eqx.is_array)
+            out_leaves, out_tree = jax.tree.flatten(out_dyn)
+            box["out"] = (out_tree, out_static)
+            return out_leaves
+
+        specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
+        try:
+            exported = jax.export.export(jax.jit(flat))(*specs)
+        except Exception:
+            # Host callbacks (jax.debug.print, ESGRA(verbose=True)) cannot be serialised: a plain compile.
+            exported, path = None, None
+            lowered = jax.jit(flat).lower(*specs)
+        out = box["out"]
+        if path is not None:
+            _write(path, exported, out)
+    else:
+        exported, out = stored
+    lower_s = time.perf_counter() - t
+    t = time.perf_counter()
+    if exported is None:
+        compiled, hit = lowered.compile(compiler_options=compiler_options), False
+    else:
+        compiled, hit = _xla_compile(exported, leaves, compiler_options)
+    compile_s = time.perf_counter() - t
+    source = "compiled" if stored is None else ("loaded" if hit else "recompiled")
+    program = CompiledProgram(name, source, lower_s, compile_s, compiled, static, args_tree, out)
+    if key is not None:
+        _memory[key] = program
+        while len(_memory) > _MEMORY_SIZE:
+            _memory.popitem(last=False)
+    return _record(program)
