@@ -4,13 +4,30 @@ Reference numbers are the standard's published values (its main table in geometr
 base pressures of the seven layers), typed in from the publication, not produced by this implementation.
 """
 
+import importlib.util
+from importlib import resources
+from pathlib import Path
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from stagejax.physics import atmosphere
 from stagejax.physics.atmosphere import R0, Atmosphere, us1976
+
+GENERATOR = Path(__file__).resolve().parents[1] / "tools" / "us1976_upper.py"
+
+
+def _generator():
+    """The table's generator, tools/us1976_upper.py (outside the package; it needs scipy)."""
+    pytest.importorskip("scipy")
+    spec = importlib.util.spec_from_file_location("us1976_upper", GENERATOR)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
 
 # Geometric altitude [km]: (T [K], P [Pa], rho [kg/m^3]) as printed in the standard's table.
 # 0-86 km: T to 3 decimals, P and rho to 5 significant digits.
@@ -97,8 +114,8 @@ def test_layer_base_pressures_match_published_values(h_base):
 @pytest.mark.parametrize("z_km", sorted(PUBLISHED_UPPER))
 def test_upper_atmosphere_matches_published_table(z_km):
     # Above 86 km the values come from integrating the standard's species diffusion equations
-    # (_us1976_upper). The test altitudes are table rows, so no interpolation error enters here (that is
-    # tested separately below). The printed P has 5 digits (rounding <= 5e-5 relative) and the 1976
+    # (tools/us1976_upper.py). The test altitudes are table rows, so no interpolation error enters here
+    # (that is tested separately below). The printed P has 5 digits (rounding <= 5e-5 relative) and the 1976
     # integration itself differs from a converged one by a few 1e-5: 2e-4. The printed rho has 4 digits,
     # whose rounding alone reaches 5e-4 relative (1.0005 vs 1.000): 6e-4. Temperature is an explicit
     # formula: 0.01 K is two units of the printed last decimal.
@@ -196,15 +213,37 @@ def test_gradients_are_finite_everywhere_including_boundaries():
     assert float(jax.grad(lambda h: us1976(h).density)(0.0)) == pytest.approx(-1.1760e-4, rel=1e-4)
 
 
-def test_shipped_table_is_the_generators_output():
-    # The table in atmosphere.py must be what `python -m stagejax.physics._us1976_upper` prints: the
-    # printed 10 significant digits bound the difference by 5e-10; the 86 km row is replaced by the lower
-    # formulas, which agree with the species model there to 2e-5.
-    pytest.importorskip("scipy")
-    from stagejax.physics import _us1976_upper, atmosphere
+def _packaged_csv_text():
+    return resources.files("stagejax.physics").joinpath("data", atmosphere.UPPER_TABLE_FILE).read_text()
 
-    shipped = np.asarray(atmosphere._UPPER_TABLE)
-    regenerated = _us1976_upper.table(shipped[:, 0])
+
+def test_packaged_table_is_parsed_exactly():
+    # The CSV's decimal strings are the model's values: numpy's parser must give the same float64 bits as
+    # Python's correctly rounded float() of each string, so no digit is lost or rounded differently.
+    lines = [line for line in _packaged_csv_text().splitlines() if line and not line.startswith("#")]
+    assert tuple(lines[0].split(",")) == atmosphere.UPPER_TABLE_COLUMNS
+    by_python = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    loaded = atmosphere.load_upper_table()
+    assert loaded.shape == (497, 4)
+    np.testing.assert_array_equal(loaded, by_python)
+    # The interpolated columns are the file's rows, except the 86 km row taken from the lower formulas.
+    np.testing.assert_array_equal(atmosphere._UPPER_Z_KM, loaded[:, 0])
+    np.testing.assert_array_equal(atmosphere._UPPER_COLUMNS[1:, 0], loaded[1:, 1])
+    np.testing.assert_array_equal(atmosphere._UPPER_COLUMNS[1:, 1:], np.log(loaded[1:, 2:]))
+
+
+def test_packaged_table_is_in_the_generators_format():
+    # Formatting the parsed values as the generator does must give back the file byte for byte: the file
+    # holds exactly the digits the generator prints and its header, nothing else.
+    assert _generator().csv_text(atmosphere.load_upper_table()) == _packaged_csv_text()
+
+
+def test_shipped_table_is_the_generators_output():
+    # The packaged table must be what `python tools/us1976_upper.py` writes: the printed 10 significant
+    # digits bound the difference by 5e-10; the 86 km row is replaced by the lower formulas, which agree
+    # with the species model there to 2e-5.
+    shipped = atmosphere.load_upper_table()
+    regenerated = _generator().table(shipped[:, 0])
     np.testing.assert_allclose(regenerated, shipped, rtol=1e-9)
     first = us1976(86000.0)
     np.testing.assert_allclose(
@@ -216,12 +255,9 @@ def test_interpolation_error_between_table_rows_is_small():
     # Against the generator's model itself at the midpoints of every table interval: the interpolation
     # (linear in T, log-linear in P and rho) errs by at most 0.05 K (near 110 km, where the elliptical
     # segment bends most) and 0.02 % (largest second derivative of log rho times spacing^2 / 8).
-    pytest.importorskip("scipy")
-    from stagejax.physics import _us1976_upper, atmosphere
-
-    rows = np.asarray(atmosphere._UPPER_TABLE)[:, 0]
+    rows = atmosphere.load_upper_table()[:, 0]
     mid = 0.5 * (rows[1:] + rows[:-1])
-    exact = _us1976_upper.table(mid)
+    exact = _generator().table(mid)
     atm = us1976(jnp.asarray(mid) * 1000.0)
     assert np.max(np.abs(np.asarray(atm.temperature) - exact[:, 1])) < 0.06
     np.testing.assert_allclose(np.asarray(atm.pressure), exact[:, 2], rtol=3e-4)

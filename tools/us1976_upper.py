@@ -10,10 +10,16 @@ eq. 36, the vertical-flow terms of eq. 37, hydrogen by eqs. 39-40), the diffusio
 Tables 6 and 7 and the boundary values at 86 km (Table 9) and, for H, at 500 km. Pressure and density then
 follow from P = n k T and rho = sum(n_i M_i) / N_A.
 
-This module integrates those equations with scipy (numpy only; it is never imported by the library at run
-time) and prints the table that `stagejax.physics.atmosphere` interpolates::
+This script integrates those equations with scipy and writes the table that `stagejax.physics.atmosphere`
+interpolates, the package data file `stagejax/physics/data/us1976_upper.csv`. It is a development tool,
+not part of the installed package (the library reads the CSV and never needs scipy). From the repository
+root::
 
-    python -m stagejax.physics._us1976_upper
+    python tools/us1976_upper.py            # rewrites stagejax/physics/data/us1976_upper.csv
+    python tools/us1976_upper.py --stdout   # prints the CSV instead
+
+The printed digits (10 significant in P and rho, 7 decimals in T) are the stored values: the library
+parses them as they are, so regenerating the file changes the model only if the integration changes.
 
 Choices where the standard's text leaves room, stated so that the table can be checked:
 
@@ -31,6 +37,10 @@ Choices where the standard's text leaves room, stated so that the table can be c
 """
 
 from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -244,12 +254,36 @@ def table(z_km=TABLE_Z_KM):
     return np.stack([np.asarray(z_km, dtype=float), t, pressure, density], axis=1)
 
 
-def main():
-    """Print the table as the Python literal pasted into `stagejax.physics.atmosphere`."""
-    print("_UPPER_TABLE = (  # Z [km], T [K], P [Pa], rho [kg/m^3]")
-    for z, t, p, rho in table():
-        print(f"    ({z:.2f}, {t:.7f}, {p:.9e}, {rho:.9e}),")
-    print(")")
+#: Where the library reads the table, relative to the repository root.
+CSV_PATH = Path(__file__).resolve().parents[1] / "stagejax" / "physics" / "data" / "us1976_upper.csv"
+
+CSV_HEADER = """\
+# U.S. Standard Atmosphere, 1976 (NOAA-S/T 76-1562), high-altitude model, 86 to 1000 km geometric altitude.
+# Kinetic temperature, pressure and mass density from the standard's temperature segments and species
+# diffusion equations, integrated by tools/us1976_upper.py (its docstring states the equations and choices).
+# Read by stagejax.physics.atmosphere, which replaces the 86 km row by the lower-atmosphere formulas.
+z_km,temperature_K,pressure_Pa,density_kg_m3
+"""
+
+
+def csv_text(rows=None):
+    """The table as the CSV text stored in the package (header comments, column names, one row per line)."""
+    rows = table() if rows is None else rows
+    body = "".join(f"{z:.2f},{t:.7f},{p:.9e},{rho:.9e}\n" for z, t, p, rho in rows)
+    return CSV_HEADER + body
+
+
+def main(argv=None):
+    """Write the table to the package's CSV (or print it with --stdout)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--stdout", action="store_true", help="print the CSV instead of writing the file")
+    args = parser.parse_args(argv)
+    text = csv_text()
+    if args.stdout:
+        sys.stdout.write(text)
+    else:
+        CSV_PATH.write_text(text, encoding="ascii")
+        print(f"wrote {CSV_PATH}")
 
 
 if __name__ == "__main__":
