@@ -19,8 +19,9 @@ import pathlib
 import sys
 import time
 
-# LAPACK (OpenBLAS) threads spin-wait when the cores are shared: a 190 x 190 Cholesky took 250 ms with the
-# default threading on the 2 shared cores, 0.3 ms with one thread. Set before jax loads LAPACK.
+# LAPACK (OpenBLAS) threads wait for cores instead of working when the cores are shared, which makes
+# small factorisations orders of magnitude slower (benchmarks/results/2026-12-14-openblas-threads.md).
+# Set before jax loads LAPACK.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import equinox as eqx  # noqa: E402

@@ -56,9 +56,9 @@ def prepare(scenario: str, transcription: str, segments: int, solver=None):
 
     solver = ESGRA() if solver is None else solver
     # Every case starts from empty JAX caches: in a process that keeps the caches of earlier compiles,
-    # XLA compiles the same program slower each time (the same scenario-1 collocation solve, four times in
-    # one process: 15.3, 17.2, 20.2, 23.7 s; with the caches cleared in between: 15.9, 16.7, 17.2, 17.0 s).
-    # The callers drop their previous case's executable before preparing the next.
+    # XLA compiles the same program more slowly each time, which would charge later cases for earlier
+    # ones (benchmarks/results/2026-12-15-single-solves.md). The callers drop their previous case's
+    # executable before preparing the next.
     jax.clear_caches()
     t = time.perf_counter()
     tp = transcribe(vlm1_problem(scenario), vlm1_transcription(transcription, segments))
