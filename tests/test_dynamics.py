@@ -144,8 +144,8 @@ def test_j2_gravity_is_the_gradient_of_the_zonal_potential():
 
 def test_circular_orbit_has_no_radial_motion():
     # Point mass (J2 = 0), equatorial, R = R_E + 300 km, horizontal speed sqrt(mu/R): R' = 0 exactly and
-    # V_R' = -mu/R^2 + V^2/R cancels to roundoff (1e-15 of g). The vlm1.md rounded speed 7725.8 m/s leaves a
-    # residual 2 dV/V g with |dV| <= 0.05 m/s, i.e. < 1.3e-5 g.
+    # V_R' = -mu/R^2 + V^2/R cancels to roundoff (1e-15 of g). The rounded speed 7725.8 m/s (paper Eq. 27)
+    # leaves a residual 2 dV/V g with |dV| <= 0.05 m/s, i.e. < 1.3e-5 g.
     earth = Earth(mu=MU, radius=RE, j2=0.0, omega=OMEGA, g0=float(EARTH.g0))
     R = RE + 300e3
     v_circ = np.sqrt(MU / R)

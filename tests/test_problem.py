@@ -1,4 +1,4 @@
-"""Problems: build-time errors, the VLM-1 problem against shared/reference/vlm1.md (phases, laws,
+"""Problems: build-time errors, the VLM-1 problem against docs/model.md (phases, laws,
 durations, NLP sizes counted by hand), its default guess against an independent tight forward
 simulation and scipy's DOP853, and `simulate` re-flying a brachistochrone optimum.
 """
@@ -86,7 +86,7 @@ def test_bad_segment_counts():
         MultipleShooting(segments=4, substeps=0)
 
 
-# -- VLM-1 against shared/reference/vlm1.md ---------------------------------------------------------
+# -- VLM-1 against docs/model.md ---------------------------------------------------------------------
 
 VLM1_PHASES = (
     "vertical climb",

@@ -98,7 +98,7 @@ def test_case_report_shows_run_and_paper_values():
     assert text.rstrip().endswith("status: converged: P <= eps_P and Q <= eps_Q")
 
 
-def test_paper_values_match_vlm1_md():
+def test_paper_values_match_the_papers_text():
     assert PAPER["nominal"]["payload_kg"] == 129.0
     assert PAPER["1"]["payload_kg"] == 147.0
     assert PAPER["1"]["mp2_kg"] == 12040.0 - 3700.0

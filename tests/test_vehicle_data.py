@@ -1,4 +1,4 @@
-"""Tests of the VLM-1 data file, its loader and the mass model (paper Eqs. 14-18) against vlm1.md."""
+"""Tests of the VLM-1 data file, its loader and the mass model (paper Eqs. 14-18) against docs/model.md."""
 
 import re
 
@@ -15,7 +15,7 @@ G0 = 9.80665
 
 
 def test_every_vlm1_value_is_loaded():
-    # Exact decimal values typed from shared/reference/vlm1.md; the loader must not alter them (angles only
+    # Exact decimal values typed from docs/model.md; the loader must not alter them (angles only
     # go through one degree-to-radian conversion, hence the 1e-15 relative tolerance there).
     earth = DATA.earth
     assert (float(earth.mu), float(earth.radius), float(earth.j2)) == (3.986004418e14, 6378137.0, 1.08263e-3)
@@ -66,8 +66,8 @@ def test_ms3_is_one_rewritable_line():
     assert float(DATA.vehicle.ms0[2]) == float(lines[0].split("=")[1])
 
 
-def test_derived_numbers_of_vlm1_md():
-    # vlm1.md quotes these derived values to the digits checked: V_l0 ~ 464.7 m/s, V_f = 7725.8 m/s,
+def test_derived_numbers_of_the_model():
+    # docs/model.md quotes these derived values to the digits checked: V_l0 ~ 464.7 m/s, V_f = 7725.8 m/s,
     # burn times 84 s (nominal) and 66.56 s.
     x0 = DATA.launch_site.initial_state(DATA.earth, 3)
     assert float(x0[4]) == pytest.approx(464.7, abs=0.05)
@@ -82,7 +82,7 @@ def test_derived_numbers_of_vlm1_md():
 
 
 def _hand_masses(k1, k2, kc, ms3):
-    """Stage masses by hand from vlm1.md (paper Eqs. 15-17)."""
+    """Stage masses by hand from docs/model.md (paper Eqs. 15-17)."""
     mp1, mp2, mp3 = 12040.0 * k1, 12040.0 * k2, 800.0
     ms1, ms2 = 0.0 + 0.141 * mp1, 383.0 + 0.136 * mp2
     return (ms1, mp1), (ms2, mp2), (ms3, mp3), 100.0 * kc

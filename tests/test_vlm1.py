@@ -5,8 +5,8 @@ Five segments per phase keep the compile and solve short (the CLI tests compile 
 program, which the persistent compilation cache then shares). The payload on this mesh differs from the
 default-mesh one by about 0.5 kg, so the checks here are structural (convergence, active constraints,
 statuses) rather than the paper's numbers, which the README's report reproduces at 20 segments. (With
-the linear CA(Mach) table of vlm1.md, four segments stalled both ESGRA and IPOPT on the table's kinks;
-the monotone cubic now used is C1.)
+the piecewise-linear CA(Mach) curve of docs/model.md, four segments stalled both ESGRA and IPOPT on the
+curve's kinks; the monotone cubic now used is C1.)
 """
 
 import equinox as eqx

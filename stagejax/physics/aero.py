@@ -158,8 +158,8 @@ class AxialAerodynamics(eqx.Module):
         ca: (K,) axial-force coefficients at those Mach numbers.
         sref: aerodynamic reference area [m^2].
         interpolation: "monotone-cubic" (default) or "linear"; both pass through the table values and hold
-            them constant beyond the ends. The linear interpolant of vlm1.md has a kink at every Mach node,
-            so the constraints of a transcription are only piecewise smooth and the gradient phase of
+            them constant beyond the ends. The linear interpolant has a kink at every Mach node, so the
+            constraints of a transcription are only piecewise smooth and the gradient phase of
             ESGRA stalls on multiple shooting (Q jumps between two values as an integrator stage crosses a
             node); the monotone cubic is C1 and adds no overshoot (see `monotone_cubic`).
     """

@@ -31,7 +31,7 @@ class Earth(eqx.Module):
 
     @classmethod
     def wgs84(cls) -> Earth:
-        """Return the constants of vlm1.md (the same values as stagejax/scenarios/data/vlm1.toml).
+        """Return the constants of docs/model.md (the same values as stagejax/scenarios/data/vlm1.toml).
 
         Returns:
             Earth with mu and R_E from WGS-84, J2 = 1.08263e-3 (EGM / Vallado), Omega_E = 7.2921159e-5 rad/s

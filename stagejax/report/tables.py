@@ -12,8 +12,8 @@ from typing import Any
 MP_REF_KG = 12040.0
 PAYLOAD_NOMINAL_KG = 129.0
 
-# What the paper reports (its text around Tables 4/7 and Figs. 4-5; vlm1.md "Scenarios"): the paper's
-# tables themselves are not public in machine-readable form, so only the values stated in the text are here.
+# What the paper reports (its text around Tables 4/7 and Figs. 4-5; docs/model.md, "The three cases"): the
+# paper's tables themselves are not available as data, so only the values stated in its text are here.
 PAPER = {
     "nominal": {
         "payload_kg": PAYLOAD_NOMINAL_KG,
@@ -257,10 +257,10 @@ def markdown_table(summaries: Sequence[Mapping[str, Any]]) -> str:
     segments = sorted({str(s["segments"]) for s in summaries})
     lines += [
         "",
-        f"Segments per phase: {', '.join(segments)}. Paper values from its text (vlm1.md): nominal 129.0 kg; "
-        "scenario 1: 147 kg, mp2 about 3 700 kg below 12 040 kg; scenario 2: +56 % (about 201 kg) with "
-        "mp1 + mp2 = 24 080 kg; cycles 17 (collocation) and 15 (multiple shooting) in scenario 1. "
-        "`re-sim d*`: the final orbit of an independent re-simulation of the optimal controls minus the "
-        "target.",
+        f"Segments per phase: {', '.join(segments)}. Paper values from its text (docs/model.md): "
+        "nominal 129.0 kg; scenario 1: 147 kg, mp2 about 3 700 kg below 12 040 kg; scenario 2: +56 % "
+        "(about 201 kg) with mp1 + mp2 = 24 080 kg; cycles 17 (collocation) and 15 (multiple shooting) "
+        "in scenario 1. `re-sim d*`: the final orbit of an independent re-simulation of the optimal "
+        "controls minus the target.",
     ]
     return "\n".join(lines) + "\n"

@@ -214,7 +214,8 @@ def ascent_problem(
         if burning and data.stage_burn_times[stage] is None:
             burnout.append((burning[-1], stage))
 
-    # Non-dimensional units (sgra.md): R_E, the circular speed at R_E, the reference lift-off mass.
+    # Non-dimensional units (docs/solver.md, Scaling): R_E, the circular speed at R_E, the reference
+    # lift-off mass.
     liftoff = vehicle.liftoff_mass(jnp.ones(n_stages), guess.kc)
     v_unit = jnp.sqrt(earth.mu / earth.radius)
     state_scale = jnp.concatenate(

@@ -1,6 +1,6 @@
 """The VLM-1 staging-optimization problem (paper section "Staging optimization of VLM-1 launch vehicle").
 
-The packaged data/vlm1.toml holds the vehicle of shared/reference/vlm1.md; the three cases of the paper
+The packaged data/vlm1.toml holds the vehicle of docs/model.md; the three cases of the paper
 differ only in which sizing factors are free: nominal (none), scenario 1 (k2) and scenario 2 (k1 and k2
 with mp1 + mp2 fixed, Eq. 28). The problem itself is the generic ascent of `ascent.py`.
 """
@@ -136,7 +136,7 @@ def vlm1_solver():
     """ESGRA as used for the VLM-1 runs: the default options (quasi-Newton direction) except eps_q = 1e-8.
 
     Q measures the optimality of the scaled problem; on VLM-1, Q = 1e-5 corresponds to about 0.001 kg of
-    payload (shared/reference/sgra.md), so 1e-8 is far below anything the tables show.
+    payload (docs/solver.md, Tolerances), so 1e-8 is far below anything the tables show.
     """
     from ..nlp import ESGRA
 
