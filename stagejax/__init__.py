@@ -1,15 +1,19 @@
 """stagejax: JAX-native staging and trajectory optimization of multistage launch vehicles.
 
-Importing stagejax enables float64 in JAX: the NLPs it solves are ill-conditioned enough
-(cond(A A^T) ~ 1e10) that single precision cannot converge them.
+Importing stagejax changes two process-wide settings, on purpose (docs/API.md, "Importing stagejax"):
+
+- JAX's float64 mode is turned on: the NLPs it solves are ill-conditioned enough (cond(A A^T) ~ 1e10)
+  and its tolerances tight enough (P <= 1e-20) that single precision cannot converge them, and the mode
+  has to be on before any array is created.
+- OPENBLAS_NUM_THREADS is set to 1 unless it is already set (below).
 """
 
 import os as _os
 
-# ESGRA factorises dense m x m matrices (m ~ 1300) many times per solve; a multi-threaded OpenBLAS
-# oversubscribes the cores on these sizes (a 1340 x 1340 Cholesky measured 1.9 s threaded against 27 ms
-# single-threaded on the 2-core development machine). The variable is read when the LAPACK kernels are
-# first used, so it takes effect here unless the user set it before importing stagejax.
+# ESGRA factorises dense matrices of up to m ~ 1300 rows many times per solve; on a few shared cores a
+# multi-threaded OpenBLAS spends its time waiting for cores on these sizes (a large factor slower:
+# benchmarks/results/2026-12-14-openblas-threads.md). OpenBLAS reads the variable when it is loaded, so
+# a value the user exported before starting Python wins.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import jax as _jax  # noqa: E402

@@ -507,8 +507,8 @@ def _signature(p: Problem):
 def shared_nlp(p: Problem):
     """`p` as an NLP whose compiled ESGRA solve is shared by all problems with the same (n, m_e, m_i).
 
-    Compiling the solver dominates the test time (about 2 s a program against milliseconds a solve), so
-    the problems of one shape are dispatched by an array index inside one program (`lax.switch`), with
+    Compiling the solver dominates the test time (a compile costs far more than a solve), so the
+    problems of one shape are dispatched by an array index inside one program (`lax.switch`), with
     infinite bounds where a problem has none.
 
     Returns:

@@ -18,7 +18,8 @@ nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-# Generous: a cold cell compiles one or two solves (about 50-100 s each on 2 shared cores).
+# Generous: a cold cell compiles one or two full VLM-1 solves, slow on a small shared CPU; the limit is
+# there to stop a hung kernel, not to time the notebooks.
 CELL_TIMEOUT_S = 900
 # 5 segments: the same mesh as tests/test_cli.py and tests/test_vlm1.py, so that the notebook kernels and
 # those tests share compiled solves through the persistent compilation cache.

@@ -245,9 +245,9 @@ def test_brachistochrone_jacobians(kind):
 @pytest.mark.parametrize(("scenario", "kind"), [("1", "hs"), ("2", "hs"), ("2", "ms")])
 def test_vlm1_jacobians_match_finite_differences(scenario, kind):
     # At the default guess (a flown trajectory, so the atmosphere, the gravity turn and the tables are
-    # all exercised), 4 segments per phase. Each case costs ~30 s of compilation on 2 cores, so multiple
-    # shooting runs on scenario 2 only: it has every column and row kind of scenario 1 plus k1 and Eq. 28
-    # (a fixed parameter is covered by the two-phase problem).
+    # all exercised), 4 segments per phase. Each case compiles a full VLM-1 Jacobian, the dearest step of
+    # this file, so multiple shooting runs on scenario 2 only: it has every column and row kind of
+    # scenario 1 plus k1 and Eq. 28 (a fixed parameter is covered by the two-phase problem).
     tp, z = nc.vlm1(scenario, kind)
     check_nlp_derivatives(tp, z, f"VLM-1 scenario {scenario} {kind}")
 

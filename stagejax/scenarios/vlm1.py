@@ -85,7 +85,8 @@ TRANSCRIPTIONS = ("collocation", "shooting")
 # target by 0.77 km and 1.6 m/s (the transonic stretch of the gravity turn is under-resolved), at 20 by
 # 19 m and 0.06 m/s; the payload changes by 0.03 kg between the two.
 DEFAULT_SEGMENTS = 20
-# Sweeps map the payload over a grid, where 10 segments (payload within 0.05 kg of 20) is four times cheaper.
+# Sweeps map the payload over a grid, where 10 segments (payload within 0.05 kg of 20) give a much smaller
+# NLP per case.
 SWEEP_SEGMENTS = 10
 
 
