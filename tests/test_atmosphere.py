@@ -4,6 +4,7 @@ Reference numbers are the standard's published values (its main table in geometr
 base pressures of the seven layers), typed in from the publication, not produced by this implementation.
 """
 
+import functools
 import importlib.util
 from importlib import resources
 from pathlib import Path
@@ -20,6 +21,7 @@ from stagejax.physics.atmosphere import R0, Atmosphere, us1976
 GENERATOR = Path(__file__).resolve().parents[1] / "tools" / "us1976_upper.py"
 
 
+@functools.cache
 def _generator():
     """The table's generator, tools/us1976_upper.py (outside the package; it needs scipy)."""
     pytest.importorskip("scipy")
