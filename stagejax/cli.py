@@ -187,7 +187,7 @@ def _cmd_calibrate(args) -> int:
     note = (
         f"calibrated {datetime.date.today().isoformat()} by `stagejax calibrate vlm1`: nominal optimum "
         f"payload + ms3 = {together:.6f} kg ({args.transcription}, {args.segments} segments per phase); "
-        f"ms3 = that sum - {args.target_payload} kg (vlm1.md Calibration)"
+        f"ms3 = that sum - {args.target_payload} kg (docs/model.md, Calibration)"
     )
     path = write_calibrated_ms3(ms3, note, path=args.data)
     print(f"wrote ms3 = {ms3:.6f} kg into {path}")

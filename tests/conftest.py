@@ -2,7 +2,7 @@
 
 The suite compiles the same VLM-1 solve programs in several files and in the notebooks (each a separate
 process); JAX's persistent compilation cache lets the later ones load the executable instead of
-recompiling it (about 50 s each). The cache lives in the checkout (.jax_cache, git-ignored), so a fresh
+recompiling it (VLM-1 solves are the suite's dearest compiles). The cache lives in the checkout (.jax_cache, git-ignored), so a fresh
 clone starts cold, and the environment variables reach the notebook kernels too.
 """
 

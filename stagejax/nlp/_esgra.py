@@ -6,8 +6,8 @@ restoration phase (minimum-norm Gauss-Newton corrections dx = -beta A^T (A A^T)^
 P = |c|^2 <= eps_P). Simple bounds are honoured by scaling every step so that the iterate stays in the box
 and by an active set of variables held at their bounds; inequalities d(x) <= 0 become d(x) + s = 0 with
 slacks s >= 0 (da Silveira and da Silva Fernandes 2023, "SGRA and its extension" in the staging paper; Miele,
-Huang and Heideman 1969 for SGRA). The practical choices follow the measured recipe in
-shared/reference/sgra.md.
+Huang and Heideman 1969 for SGRA). The practical choices, and why they were made, are in
+docs/solver.md.
 
 Everything is one `lax.while_loop` over gradient cycles (init / step / terminate / postprocess), with
 nested loops for the trial steps of a cycle, the restoration iterations and the restoration step halving,
@@ -52,7 +52,7 @@ class ESGRA(eqx.Module):
     presume a problem scaled to O(1) (non-dimensional units).
 
     Arguments:
-        eps_p: feasibility tolerance on P. Keep it tight (sgra.md: with 1e-14 the gradient phase exploits the
+        eps_p: feasibility tolerance on P. Keep it tight (docs/solver.md, Tolerances: with 1e-14 the gradient phase exploits the
             allowed violation and stalls; 1e-20 does not).
         eps_q: optimality tolerance on Q.
         max_cycles: maximum number of gradient cycles.
@@ -73,7 +73,7 @@ class ESGRA(eqx.Module):
             (its direction is the plain or conjugate gradient); it turns the slow linear tail of an
             ill-conditioned problem into a superlinear one (VLM-1 scenario 1: 11 cycles instead of 145;
             Hock-Schittkowski set: fewer or equal cycles on 24 of 25 problems). Default 8; 0: off.
-        step_rule: "quadratic" (two quadratic interpolations of F along the direction, sgra.md) or
+        step_rule: "quadratic" (two quadratic interpolations of F along the direction; docs/solver.md) or
             "backtracking" (the trial step itself, halved until restoration succeeds with a lower F).
         ridge: ridge added to the unit-diagonal (Jacobi-scaled) matrix A_F A_F^T before its Cholesky
             factorisation; it regularises rank deficiency (rows whose free variables are all held).
@@ -229,7 +229,7 @@ def _max_step(z, dz, lb, ub, free):
 def _move(z, dz, t, t_max, j, bound_j, lb, ub):
     """z + t dz with t <= t_max; at t = t_max the blocking variable lands exactly on its bound.
 
-    Scaling the whole step (rather than clipping components) keeps its direction (sgra.md: clipping one by
+    Scaling the whole step (rather than clipping components) keeps its direction (docs/solver.md: clipping one by
     one blew up); the final clip only removes round-off.
     """
     y = z + t * dz
@@ -254,7 +254,7 @@ class _Factor(eqx.Module):
     """Solver for (A_F A_F^T + a a^T) y = b from one factorisation (Sherman-Morrison for a a^T).
 
     The matrix is scaled to unit diagonal, D M D, before factorisation: equivalent to normalising the rows
-    of A, which lowers its condition number (sgra.md). The scaled matrix is factorised densely
+    of A, which lowers its condition number (docs/solver.md). The scaled matrix is factorised densely
     (`_DenseGram`) or, when the NLP supplies its Jacobian's block structure, by that structure
     (`StructuredGram`).
     """
@@ -395,7 +395,7 @@ def _gradient_phase(fn, opts: ESGRA, z, jac, factor0, lb, ub, previous: _Gradien
 
     Every variable at a bound is held; the held one whose bound multiplier has the wrong sign most strongly
     (largest |r_j| with -r_j pointing into the box) is released, one per cycle, and only when the
-    direction recomputed with it free still moves it inward (sgra.md).
+    direction recomputed with it free still moves it inward (docs/solver.md).
     """
     grad = fn.gradient(z)
     lo, hi = _at_bounds(z, lb, ub)
@@ -764,7 +764,7 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
     starts from is a placeholder with every variable free and a zero direction.
     """
     x = jnp.clip(x0, lb[: fn.n], ub[: fn.n])
-    # Slacks start at the inequality margin (sgra.md): an inactive constraint starts exactly satisfied.
+    # Slacks start at the inequality margin (docs/solver.md): an inactive constraint starts exactly satisfied.
     z = jnp.concatenate([x, jnp.maximum(-fn.ineq(x), 0.0)])
     # The constraints at the guess are first evaluated by the first restoration (one evaluation site in
     # the compiled program fewer); until then g and P are placeholders, and lambda = 0 ignores g.
@@ -815,7 +815,7 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
 
 
 def _step_size(opts: ESGRA, s: _State, lb, ub):
-    """First trial step size of the gradient phase and the move it defines (sgra.md, "Step size")."""
+    """First trial step size of the gradient phase and the move it defines (docs/solver.md, "Step size of the gradient phase")."""
     gp = s.gradient
     t_max, j, bound_j = _max_step(s.z, -gp.direction, lb, ub, gp.free)
 
@@ -886,7 +886,7 @@ def _cycle(opts: ESGRA, lb, ub, s: _State) -> _Cycle:
         max_steps=jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps),
         max_tries=jnp.where(s.initial, 1, opts.max_restorations),
         # Inside a cycle a restoration that does not halve P is crawling and the step is better halved
-        # (sgra.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so the
+        # (docs/solver.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so the
         # first restoration only stalls when P falls by less than 10 %.
         stall_ratio=jnp.where(s.initial, 0.9, 0.5),
     )
@@ -915,7 +915,7 @@ def _attempt_end(fn, s: _State, c: _Cycle, a: _Attempts, rs: _Restoration) -> _A
     probe = a.tries < c.probes
     # Acceptance compares F = f + lambda^T g (lambda of this cycle) rather than f: both points satisfy
     # P <= eps_P, but the residual violation shifts f by about lambda^T g, which near the optimum is as
-    # large as the decrease, so an f test would accept steps that only trade feasibility (sgra.md).
+    # large as the decrease, so an f test would accept steps that only trade feasibility (docs/solver.md).
     # For a probe, F_new is F at the unrestored trial point.
     F_new = fn.objective(rs.z) + jnp.dot(gp.lam, rs.g)
     ok = ~probe & rs.ok & jnp.isfinite(F_new) & (s.initial | (F_new < c.F_old))

@@ -120,7 +120,7 @@ solve_case = eqx.filter_jit(_case)
 
 
 # On the CPU a batch is solved in lanes of at most this many cases: a lax.map over vmapped groups. Wider
-# vmaps ran slower per case here (sweep_throughput, 128 cases in one vmap: 0.28 of the loop's rate),
+# vmaps ran slower per case on the development CPU (benchmarks/results/2026-12-15-flat-batched-loop.md),
 # the batched state (a dense Jacobian per case, several copies) outgrowing the caches. Other backends
 # vectorise the whole batch.
 CPU_LANES = 32
