@@ -45,7 +45,14 @@ import equinox as eqx
 import jax
 import numpy as np
 
-__all__ = ["cache_dir", "compile_program", "enable_cache", "recorded_programs", "CompiledProgram"]
+__all__ = [
+    "cache_dir",
+    "compile_program",
+    "enable_cache",
+    "program_records",
+    "recorded_programs",
+    "CompiledProgram",
+]
 
 ENV = "STAGEJAX_CACHE_DIR"
 # Libraries whose code may appear in a fingerprinted structure: their versions enter the key.
@@ -53,6 +60,11 @@ _LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "lineax", "optimistix", "nu
 _TRUSTED = ("stagejax", *_LIBRARIES, "builtins", "math", "functools", "operator", "jaxtyping", "ml_dtypes")
 # Programs kept in memory per process (each holds a loaded XLA executable).
 _MEMORY_SIZE = 32
+# Stored programs kept on disk: the oldest (by last use) go beyond this many. Each source change of
+# stagejax or library upgrade makes new keys, so old entries would otherwise pile up.
+_STORED_PROGRAMS = 200
+# JAX's cache evicts its least recently used executables beyond this size.
+_XLA_CACHE_BYTES = 2 * 1024**3
 
 _lock = threading.Lock()
 _state: dict = {"dir": None, "checked": False, "warned": set()}
@@ -106,6 +118,7 @@ def enable_cache() -> Path | None:
             jax.config.update("jax_compilation_cache_dir", str(path / "xla"))
             # Every compiled program of a solve is worth keeping; the many tiny ones take < 0.1 s.
             jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+            jax.config.update("jax_compilation_cache_max_size", _XLA_CACHE_BYTES)
             from jax._src import compilation_cache
 
             # JAX decides once per process whether its cache is in use; a compile before this call
@@ -256,9 +269,10 @@ class CompiledProgram:
 
     Attributes:
         name: what it computes ("solve", "simulate", ...).
-        source: "loaded" (stored program and XLA executable from the cache), "recompiled" (stored
-            program loaded, XLA executable compiled), "compiled" (traced, lowered and compiled in this
-            process) or "memory" (compiled earlier in this process).
+        source: "loaded" (stored program and XLA executable from the cache), "traced" (traced and
+            lowered here, XLA executable from the cache), "recompiled" (stored program from the cache,
+            XLA executable compiled here), "compiled" (traced, lowered and compiled here) or "memory"
+            (got earlier in this process).
         lower_s: seconds spent tracing and lowering (or loading the stored program).
         compile_s: seconds spent in XLA compilation (or loading its executable from the cache).
     """
@@ -317,6 +331,7 @@ def _read(path: Path):
     try:
         with open(path, "rb") as f:
             blob = pickle.load(f)
+        os.utime(path)  # last use, for the pruning in _write
         skeleton, out_static = pickle.loads(blob["out"])
         return jax.export.deserialize(blob["exported"]), (jax.tree.structure(skeleton), out_static)
     except FileNotFoundError:
@@ -337,6 +352,9 @@ def _write(path: Path, exported, out) -> None:
         with open(tmp, "wb") as f:
             pickle.dump(blob, f)
         os.replace(tmp, path)
+        stored = sorted(path.parent.glob("*.bin"), key=lambda f: f.stat().st_mtime)
+        for old in stored[:-_STORED_PROGRAMS]:
+            old.unlink(missing_ok=True)
     except Exception as err:  # full disk, unpicklable output: the program still runs, uncached
         _warn_once("write", f"could not store the program {path.name} ({err}); it is not cached.")
 
@@ -349,6 +367,18 @@ def recorded_programs(into: list):
         yield into
     finally:
         _recorders.remove(into)
+
+
+def program_records(programs: list) -> list[dict]:
+    """What `recorded_programs` collected, one record per program name (its first use), for reports.
+
+    Returns:
+        [{"name", "source", "seconds"}], seconds = tracing and lowering (or loading) plus compiling.
+    """
+    seen: dict = {}
+    for name, source, lower_s, compile_s in programs:
+        seen.setdefault(name, {"name": name, "source": source, "seconds": lower_s + compile_s})
+    return list(seen.values())
 
 
 def _record(program: CompiledProgram) -> CompiledProgram:
@@ -413,7 +443,9 @@ def compile_program(name: str, fn: Callable, *args, compiler_options: dict | Non
     else:
         compiled, hit = _xla_compile(exported, leaves, compiler_options)
     compile_s = time.perf_counter() - t
-    source = "compiled" if stored is None else ("loaded" if hit else "recompiled")
+    source = {(False, False): "compiled", (False, True): "traced", (True, False): "recompiled"}.get(
+        (stored is not None, hit), "loaded"
+    )
     program = CompiledProgram(name, source, lower_s, compile_s, compiled, static, args_tree, out)
     if key is not None:
         _memory[key] = program

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._cache import compile_program, recorded_programs
+from ._cache import compile_program, program_records, recorded_programs
 from .nlp import ESGRA, compiler_options, minimize
 from .problem import Boundary, Problem, simulate_phases
 from .problem._simulate import make_boundary
@@ -35,8 +35,8 @@ class OCPSolution(eqx.Module):
         compile_s, solve_s: time to get the compiled solve (trace, lower and compile, or load it from
             the cache) and the solve's run time [s].
         programs: per compiled program of the solve ("simulate" for the guess, "solve"), a tuple
-            (name, source, lower_s, compile_s); source "compiled", "loaded" (from the cache),
-            "recompiled" (stored program loaded, XLA executable compiled) or "memory".
+            (name, source, seconds); source "compiled", "loaded" (from the cache), "recompiled" (stored
+            program loaded, XLA executable compiled) or "memory" (see `stagejax._cache`).
     """
 
     transcribed: TranscribedProblem
@@ -118,20 +118,11 @@ def solve(
         guess_trajectory,
         program.lower_s + program.compile_s,
         solve_s,
-        _merged(programs),
+        tuple((r["name"], r["source"], r["seconds"]) for r in program_records(programs)),
     )
     if throw and not out.success:
         raise RuntimeError(f"solve did not converge: {out.status}")
     return out
-
-
-def _merged(programs: list) -> tuple:
-    # A program run several times (the guess's fixed-point passes) is listed once, with its first source.
-    seen = {}
-    for name, source, lower_s, compile_s in programs:
-        if name not in seen:
-            seen[name] = (name, source, lower_s, compile_s)
-    return tuple(seen.values())
 
 
 class Resimulation(eqx.Module):

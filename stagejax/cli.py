@@ -23,7 +23,6 @@ from .scenarios.vlm1 import (
     DEFAULT_SEGMENTS,
     SCENARIOS,
     TRANSCRIPTIONS,
-    solve_vlm1,
     vlm1_problem,
     write_calibrated_ms3,
 )
@@ -120,18 +119,24 @@ def _load_data(path: Path | None):
 
 
 def _solve_case(scenario, transcription, segments, data, free_attitude=False):
-    from ._solve import simulate
+    from . import _cache
+    from ._solve import simulate, solve
     from .report import summarize
+    from .scenarios.vlm1 import vlm1_solver, vlm1_transcription
 
-    try:
-        # Building the problem is cheap and is where inconsistent data (e.g. a stage count) is refused.
-        vlm1_problem(scenario, data=data, free_attitude=free_attitude)
-    except ValueError as err:
-        raise _UsageError(f"data file: {err}") from err
-    print(f"solving VLM-1 {scenario} / {transcription}, {segments} segments per phase ...", flush=True)
-    solution = solve_vlm1(scenario, transcription, segments, data=data, free_attitude=free_attitude)
-    resim = simulate(solution.problem, solution)
-    return solution, resim, summarize(solution, scenario, transcription, data=data, resim=resim)
+    programs: list = []
+    with _cache.recorded_programs(programs):
+        try:
+            # Building the problem is cheap and is where inconsistent data (e.g. a stage count) is refused.
+            problem = vlm1_problem(scenario, data=data, free_attitude=free_attitude)
+        except ValueError as err:
+            raise _UsageError(f"data file: {err}") from err
+        print(f"solving VLM-1 {scenario} / {transcription}, {segments} segments per phase ...", flush=True)
+        solution = solve(problem, vlm1_transcription(transcription, segments), vlm1_solver())
+        resim = simulate(solution.problem, solution)
+        summary = summarize(solution, scenario, transcription, data=data, resim=resim)
+    summary["programs"] = _cache.program_records(programs)
+    return solution, resim, summary
 
 
 def _cmd_solve(args) -> int:

@@ -129,11 +129,11 @@ def gram_structure(
     if len(groups) < 3 or len(global_cols) + len(border) > num_rows // 2:
         return None
     return GramStructure(
-        jnp.asarray(rows, dtype=jnp.int32),
-        jnp.asarray(block_cols, dtype=jnp.int32),
-        jnp.asarray(global_cols, dtype=jnp.int32),
-        jnp.asarray(border, dtype=jnp.int32),
-        jnp.asarray(np.unique(np.asarray(border_cols, dtype=int)), dtype=jnp.int32),
+        jnp.asarray(np.asarray(rows, dtype=np.int32)),
+        jnp.asarray(np.asarray(block_cols, dtype=np.int32)),
+        jnp.asarray(np.asarray(global_cols, dtype=np.int32)),
+        jnp.asarray(np.asarray(border, dtype=np.int32)),
+        jnp.asarray(np.asarray(np.unique(np.asarray(border_cols, dtype=int)), dtype=np.int32)),
     )
 
 

@@ -159,7 +159,7 @@ class Problem(eqx.Module):
                 f"x0 has shape {self.x0.shape} but the problem has {n} states {self.state_names}; "
                 f"give one initial value per state."
             )
-        if self.state_scale.shape != (n,) or not bool(jnp.all(self.state_scale > 0)):
+        if self.state_scale.shape != (n,) or not np.all(np.asarray(self.state_scale) > 0):
             raise ValueError(f"state_scale must be {n} positive values; got {self.state_scale}.")
         p = self.parameter_values()
         # Phases of one group share their dynamics' structure: one shape check serves them all.

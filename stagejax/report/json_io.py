@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 ORBIT_KEYS = (
@@ -54,6 +55,27 @@ def _float(x) -> float:
     return float(np.asarray(x))
 
 
+def _orbit_values(earth, x) -> dict:
+    from ..physics import orbit_of
+
+    orbit = orbit_of(earth, x)
+    return {
+        "altitude_m": orbit.altitude,
+        "speed_m_s": orbit.speed,
+        "radial_velocity_m_s": orbit.radial_velocity,
+        "flight_path_angle_deg": orbit.flight_path_angle,
+        "inclination_deg": orbit.inclination,
+        "eccentricity": orbit.eccentricity,
+    }
+
+
+def _orbit_record(values: dict) -> dict[str, float]:
+    out = {key: _float(values[key]) for key in ORBIT_KEYS}
+    for key in ("flight_path_angle_deg", "inclination_deg"):
+        out[key] = math.degrees(out[key])
+    return out
+
+
 def orbit_record(earth, x) -> dict[str, float]:
     """Final-orbit quantities of one state in the units of the paper's Tables 5/8.
 
@@ -64,28 +86,46 @@ def orbit_record(earth, x) -> dict[str, float]:
     Returns:
         dict with the keys of `ORBIT_KEYS` (metres, m/s, degrees, eccentricity [-]).
     """
-    from ..physics import orbit_of
+    return _orbit_record(_orbit_values(earth, np.asarray(x)))
 
-    orbit = orbit_of(earth, np.asarray(x))
+
+def _target_values(data) -> dict:
     return {
-        "altitude_m": _float(orbit.altitude),
-        "speed_m_s": _float(orbit.speed),
-        "radial_velocity_m_s": _float(orbit.radial_velocity),
-        "flight_path_angle_deg": math.degrees(_float(orbit.flight_path_angle)),
-        "inclination_deg": math.degrees(_float(orbit.inclination)),
-        "eccentricity": _float(orbit.eccentricity),
+        "altitude_m": data.target.altitude,
+        "speed_m_s": data.target.speed(data.earth),
+        "inclination_deg": data.target.inclination,
+    }
+
+
+def _target(values: dict) -> dict[str, float]:
+    return {
+        "altitude_m": _float(values["altitude_m"]),
+        "speed_m_s": _float(values["speed_m_s"]),
+        "radial_velocity_m_s": 0.0,
+        "flight_path_angle_deg": 0.0,
+        "inclination_deg": math.degrees(_float(values["inclination_deg"])),
+        "eccentricity": 0.0,
     }
 
 
 def target_record(data) -> dict[str, float]:
     """The target orbit (paper Eq. 27) with the keys of `orbit_record`: circular, so V_R = gamma = e = 0."""
+    return _target(_target_values(data))
+
+
+def _summary_numbers(data, p, x_final, x_resim) -> dict:
+    # Everything the summary computes with the model's JAX functions, as one compiled program.
+    vehicle = data.vehicle
+    sizing = vehicle.sizing_from(p)
     return {
-        "altitude_m": _float(data.target.altitude),
-        "speed_m_s": _float(data.target.speed(data.earth)),
-        "radial_velocity_m_s": 0.0,
-        "flight_path_angle_deg": 0.0,
-        "inclination_deg": math.degrees(_float(data.target.inclination)),
-        "eccentricity": 0.0,
+        "mp": vehicle.propellant_mass(sizing),
+        "ms": vehicle.structural_mass(sizing),
+        "mc_ref": vehicle.mc_ref,
+        "ms3": vehicle.ms0[2],
+        "liftoff": vehicle.liftoff_mass(sizing, p["kc"]),
+        "final": _orbit_values(data.earth, x_final),
+        "resim_final": _orbit_values(data.earth, x_resim),
+        "target": _target_values(data),
     }
 
 
@@ -124,13 +164,15 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         data = load_vehicle_data()
     if resim is None:
         resim = simulate(problem, solution)
-    earth, vehicle = data.earth, data.vehicle
     traj = solution.trajectory
+    args = (data, traj.p, traj.phases[-1].x[-1], resim.phases[-1].x[-1])
+    from .._cache import compile_program
+
+    numbers = compile_program("vlm1_summary", _summary_numbers, *args)(*args)
+    numbers = jax.tree.map(np.asarray, numbers)
+    vehicle = data.vehicle
     p = {k: _float(v) for k, v in traj.p.items()}
-    sizing = vehicle.sizing_from(p)
-    mp = np.asarray(vehicle.propellant_mass(sizing), dtype=float)
-    ms = np.asarray(vehicle.structural_mass(sizing), dtype=float)
-    mc_ref = _float(vehicle.mc_ref)
+    mp, ms, mc_ref = numbers["mp"], numbers["ms"], _float(numbers["mc_ref"])
     layout = solution.transcribed.layout
 
     margins = {}
@@ -153,8 +195,8 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         "mp2_kg": float(mp[1]),
         "mp3_kg": float(mp[2]),
         "ms_kg": [float(m) for m in ms],
-        "ms3_kg": _float(vehicle.ms0[2]),
-        "liftoff_mass_kg": _float(vehicle.liftoff_mass(sizing, p["kc"])),
+        "ms3_kg": _float(numbers["ms3"]),
+        "liftoff_mass_kg": _float(numbers["liftoff"]),
         "parameters": p,
         "converged": bool(solution.success),
         "status": str(solution.result.message),
@@ -167,11 +209,11 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
             "inequalities": int(solution.transcribed.num_ineq),
             "nodes": int(sum(layout.points)),
         },
-        "final": orbit_record(earth, traj.phases[-1].x[-1]),
-        "resim_final": orbit_record(earth, resim.phases[-1].x[-1]),
+        "final": _orbit_record(numbers["final"]),
+        "resim_final": _orbit_record(numbers["resim_final"]),
         "resim_max_equality_residual": float(np.max(np.abs(resim_eq))) if resim_eq.size else 0.0,
         "resim_integrated": bool(np.all(np.asarray(resim.integrated))),
-        "target": target_record(data),
+        "target": _target(numbers["target"]),
         "phase_names": [ph.name for ph in traj.phases],
         "phase_end_times_s": [float(t) for t in np.asarray(traj.phase_end_times)],
         "propellant_margins_kg": margins,

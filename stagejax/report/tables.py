@@ -170,6 +170,9 @@ def solver_table(summary: Mapping[str, Any]) -> str:
         ("warm solve time [s]", _num(summary["solve_s"], ".2f"), "-"),
         ("launch yaw [deg]", _launch_yaw(summary), "-"),
     ]
+    for program in summary.get("programs", ()):
+        # Where each compiled program came from: compiled here, or loaded from the cache.
+        rows.append((f"program {program['name']}", f"{program['source']} ({program['seconds']:.2f} s)", "-"))
     title = (
         f"NLP and solver, {SCENARIO_LABELS.get(summary['scenario'], summary['scenario'])}, "
         f"{summary['transcription']} (paper Tables 3/6)"

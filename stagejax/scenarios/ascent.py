@@ -13,7 +13,9 @@ import dataclasses
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..physics import air_flight_path_angle, orbit_of
 from ..physics.earth import Earth
@@ -158,7 +160,8 @@ def ascent_problem(
             raise ValueError(f"propellant_sum names stage {stage}, which is not resizable ({sizable}).")
     angles = {name: math.radians(v) for name, v in guess.angles_deg}
     angle = AirPathAngle(earth)
-    burn_times = vehicle.burn_time(earth.g0, jnp.ones(n_stages))
+    derived = _derived_numbers(data, guess.kc)
+    burn_times = derived["burn_times"]
 
     def value_of(v, fallback):
         if isinstance(v, int | float):
@@ -171,7 +174,7 @@ def ascent_problem(
 
     phases, fixed_controls = [], []
     t = 0.0
-    burned = jnp.zeros(n_stages)
+    burned = np.zeros(n_stages)
     for i, row in enumerate(data.phases):
         laws = []
         for c, (kind, start, end) in enumerate(
@@ -197,7 +200,7 @@ def ascent_problem(
             duration, bounds = row.t_end - t, None
         elif row.burning > 0:
             # The guess burns what is left of the stage; the optimizer may stop earlier (Eq. 22).
-            duration = jnp.maximum(burn_times[row.burning - 1] - burned[row.burning - 1], 1.0)
+            duration = max(float(burn_times[row.burning - 1] - burned[row.burning - 1]), 1.0)
             bounds = _DURATION_BOUNDS
         else:
             duration, bounds = guess.coast_s, _DURATION_BOUNDS
@@ -206,7 +209,7 @@ def ascent_problem(
         )
         t += duration
         if row.burning > 0:
-            burned = burned.at[row.burning - 1].add(duration)
+            burned[row.burning - 1] += float(duration)
 
     burnout = []
     for stage in range(n_stages):
@@ -214,14 +217,7 @@ def ascent_problem(
         if burning and data.stage_burn_times[stage] is None:
             burnout.append((burning[-1], stage))
 
-    # Non-dimensional units (docs/solver.md, Scaling): R_E, the circular speed at R_E, the reference
-    # lift-off mass.
-    liftoff = vehicle.liftoff_mass(jnp.ones(n_stages), guess.kc)
-    v_unit = jnp.sqrt(earth.mu / earth.radius)
-    state_scale = jnp.concatenate(
-        [jnp.stack([earth.radius, 1.0, 1.0, v_unit, v_unit, v_unit]), jnp.full(n_stages, liftoff)]
-    )
-    x0 = data.launch_site.initial_state(earth, n_stages)
+    liftoff, state_scale, x0 = derived["liftoff"], derived["state_scale"], derived["x0"]
     constraints = AscentConstraints(
         data,
         x0,
@@ -243,5 +239,35 @@ def ascent_problem(
         inequality=constraints.inequality,
         parameters=parameters,
         state_scale=state_scale,
-        time_scale=jnp.sqrt(earth.radius**3 / earth.mu),
+        time_scale=derived["time_scale"],
     )
+
+
+def _numbers(data: VehicleData, kc):
+    # Non-dimensional units (docs/solver.md, Scaling): R_E, the circular speed at R_E, the reference
+    # lift-off mass.
+    earth, vehicle = data.earth, data.vehicle
+    n_stages = vehicle.n_stages
+    liftoff = vehicle.liftoff_mass(jnp.ones(n_stages), kc)
+    v_unit = jnp.sqrt(earth.mu / earth.radius)
+    state_scale = jnp.concatenate(
+        [jnp.stack([earth.radius, 1.0, 1.0, v_unit, v_unit, v_unit]), jnp.full(n_stages, liftoff)]
+    )
+    return {
+        "burn_times": vehicle.burn_time(earth.g0, jnp.ones(n_stages)),
+        "liftoff": liftoff,
+        "state_scale": state_scale,
+        "x0": data.launch_site.initial_state(earth, n_stages),
+        "time_scale": jnp.sqrt(earth.radius**3 / earth.mu),
+    }
+
+
+def _derived_numbers(data: VehicleData, kc: float) -> dict:
+    """Burn times, lift-off mass, state and time scales, initial state: one compiled program, NumPy out.
+
+    (Evaluated op by op, these few lines would compile a small XLA program per operation.)
+    """
+    from .._cache import compile_program
+
+    args = (data, np.asarray(kc, dtype=float))
+    return jax.tree.map(np.asarray, compile_program("ascent_numbers", _numbers, *args)(*args))

@@ -156,7 +156,7 @@ def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
     pattern[rows, cols] = True
     return ColoredJacobian(
         jnp.asarray(seeds),
-        jnp.asarray(color, dtype=jnp.int32),
+        jnp.asarray(np.asarray(color, dtype=np.int32)),
         jnp.asarray(pattern),
         len(row_cols),
     )
@@ -438,16 +438,16 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     free_durations = tuple(i for i, ph in enumerate(problem.phases) if ph.free_duration)
     for i in free_durations:
         lo, hi = problem.phases[i].duration_bounds
-        lower.append(lo / problem.time_scale)
-        upper.append(hi / problem.time_scale)
+        lower.append(lo / float(problem.time_scale))
+        upper.append(hi / float(problem.time_scale))
     offset = len(free_durations)
     durations_slice = (0, offset)
 
     free_params = tuple(par.name for par in problem.parameters if par.free)
     for par in problem.parameters:
         if par.free:
-            lower.append(par.lower / par.scale)
-            upper.append(par.upper / par.scale)
+            lower.append(float(par.lower) / float(par.scale))
+            upper.append(float(par.upper) / float(par.scale))
     params_slice = (offset, len(free_params))
     offset += len(free_params)
 
@@ -457,8 +457,8 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         for law in ph.controls:
             k = law.num_params(s + 1)
             lo, hi = law.param_bounds(s + 1)
-            lower.extend(lo)
-            upper.extend(hi)
+            lower.extend(np.asarray(lo, dtype=float))
+            upper.extend(np.asarray(hi, dtype=float))
             per.append((offset, k))
             offset += k
         laws.append(tuple(per))
@@ -543,16 +543,17 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         problem,
         transcription,
         layout,
-        jnp.asarray(lower, dtype=float),
-        jnp.asarray(upper, dtype=float),
+        jnp.asarray(np.asarray(lower, dtype=float)),
+        jnp.asarray(np.asarray(upper, dtype=float)),
         color_pattern(eq_rows, offset),
-        jnp.asarray(brow, dtype=jnp.int32),
+        jnp.asarray(brow.astype(np.int32)),
         0,
         0,
         phase_groups(problem),
     )
-    z = jnp.zeros(offset)
-    num_eq = jax.eval_shape(draft.eq, z).shape[0]
+    # The defect rows are counted above; only the boundary rows' count needs the (cheap) boundary trace.
+    z = jax.ShapeDtypeStruct((offset,), jnp.float64)
+    num_eq = len(eq_rows) + jax.eval_shape(draft.boundary_eq, z).shape[0]
     num_ineq = jax.eval_shape(draft.ineq, z).shape[0]
     return TranscribedProblem(
         problem,
