@@ -52,8 +52,8 @@ class ESGRA(eqx.Module):
     presume a problem scaled to O(1) (non-dimensional units).
 
     Arguments:
-        eps_p: feasibility tolerance on P. Keep it tight (docs/solver.md, Tolerances: with 1e-14 the gradient phase exploits the
-            allowed violation and stalls; 1e-20 does not).
+        eps_p: feasibility tolerance on P. Keep it tight (docs/solver.md, Tolerances: with 1e-14 the
+            gradient phase exploits the allowed violation and stalls; 1e-20 does not).
         eps_q: optimality tolerance on Q.
         max_cycles: maximum number of gradient cycles.
         max_restorations: maximum number of trial steps per cycle; each failed trial (restoration failed, or
@@ -229,8 +229,8 @@ def _max_step(z, dz, lb, ub, free):
 def _move(z, dz, t, t_max, j, bound_j, lb, ub):
     """z + t dz with t <= t_max; at t = t_max the blocking variable lands exactly on its bound.
 
-    Scaling the whole step (rather than clipping components) keeps its direction (docs/solver.md: clipping one by
-    one blew up); the final clip only removes round-off.
+    Scaling the whole step (rather than clipping components) keeps its direction (docs/solver.md:
+    clipping one by one blew up); the final clip only removes round-off.
     """
     y = z + t * dz
     y = jnp.where((t >= t_max) & (jnp.arange(z.shape[0]) == j), bound_j, y)
@@ -815,7 +815,10 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
 
 
 def _step_size(opts: ESGRA, s: _State, lb, ub):
-    """First trial step size of the gradient phase and the move it defines (docs/solver.md, "Step size of the gradient phase")."""
+    """First trial step size of the gradient phase and the move it defines.
+
+    See docs/solver.md, "Step size of the gradient phase".
+    """
     gp = s.gradient
     t_max, j, bound_j = _max_step(s.z, -gp.direction, lb, ub, gp.free)
 
@@ -886,8 +889,8 @@ def _cycle(opts: ESGRA, lb, ub, s: _State) -> _Cycle:
         max_steps=jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps),
         max_tries=jnp.where(s.initial, 1, opts.max_restorations),
         # Inside a cycle a restoration that does not halve P is crawling and the step is better halved
-        # (docs/solver.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so the
-        # first restoration only stalls when P falls by less than 10 %.
+        # (docs/solver.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so
+        # the first restoration only stalls when P falls by less than 10 %.
         stall_ratio=jnp.where(s.initial, 0.9, 0.5),
     )
 

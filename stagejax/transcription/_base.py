@@ -390,8 +390,9 @@ class TranscribedProblem(eqx.Module):
         """Initial guess: a forward simulation of the control laws' guessed parameters (diffrax).
 
         The simulation is the re-simulation's program (`simulate_phases`: Dopri8, rtol 1e-9 and atol
-        1e-11 on the scaled states here), compiled once. Before the final simulation, `passes` fixed-point passes make the guessed controls continuous
-        across phases (e.g. the end of a linear pitch-over set to the gravity-turn angle that follows).
+        1e-11 on the scaled states here), compiled once. Before the final simulation, `passes`
+        fixed-point passes make the guessed controls continuous across phases (e.g. the end of a linear
+        pitch-over set to the gravity-turn angle that follows).
         """
         prob, lay = self.problem, self.layout
         nodes = [s + 1 for s in lay.segments]
