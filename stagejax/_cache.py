@@ -310,11 +310,10 @@ class _XlaHits:
             self.hits += 1
 
 
-def _xla_compile(exported, leaves, options):
+def _xla_compile(lowered, options):
     counter = _XlaHits()
     jax.monitoring.register_event_listener(counter)
     try:
-        lowered = jax.jit(exported.call).lower(*leaves)
         try:
             compiled = lowered.compile(compiler_options=options)
         except Exception as err:  # an option this jaxlib does not know: XLA's defaults
@@ -387,7 +386,9 @@ def _record(program: CompiledProgram) -> CompiledProgram:
     return program
 
 
-def compile_program(name: str, fn: Callable, *args, compiler_options: dict | None = None) -> CompiledProgram:
+def compile_program(
+    name: str, fn: Callable, *args, compiler_options: dict | None = None, store: bool = True
+) -> CompiledProgram:
     """Compile `fn(*args)` once per structure, through the stored programs and JAX's cache.
 
     Arrays in `args` (at any depth of their PyTrees) are the program's inputs; everything else is static,
@@ -398,6 +399,8 @@ def compile_program(name: str, fn: Callable, *args, compiler_options: dict | Non
         fn: the function; its output must be a PyTree of arrays and static values.
         args: its arguments.
         compiler_options: XLA compiler options of this compile.
+        store: keep the program in the stored programs (False: in memory and in JAX's cache only, e.g.
+            for arguments sharded over several devices: a stored program is lowered for one device).
 
     Returns:
         The CompiledProgram.
@@ -407,12 +410,16 @@ def compile_program(name: str, fn: Callable, *args, compiler_options: dict | Non
     leaves, args_tree = jax.tree.flatten(dyn)
     leaves = [jax.numpy.asarray(leaf) for leaf in leaves]
     key = fingerprint(name, fn, args, compiler_options)
+    if key is not None and not store:
+        key = "memory:" + key
     if key is not None and key in _memory:
         _memory.move_to_end(key)
         return _record(_memory[key].with_source("memory"))
 
     t = time.perf_counter()
-    path = root / "programs" / f"{name}-{key[:40]}.bin" if (root is not None and key is not None) else None
+    path = None
+    if root is not None and key is not None and store:
+        path = root / "programs" / f"{name}-{key[:40]}.bin"
     stored = _read(path) if path is not None else None
     if stored is None:
         box = {}
@@ -424,24 +431,27 @@ def compile_program(name: str, fn: Callable, *args, compiler_options: dict | Non
             box["out"] = (out_tree, out_static)
             return out_leaves
 
-        specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
-        try:
-            exported = jax.export.export(jax.jit(flat))(*specs)
-        except Exception:
-            # Host callbacks (jax.debug.print, ESGRA(verbose=True)) cannot be serialised: a plain compile.
-            exported, path = None, None
-            lowered = jax.jit(flat).lower(*specs)
-        out = box["out"]
+        exported = None
         if path is not None:
-            _write(path, exported, out)
+            specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
+            try:
+                exported = jax.export.export(jax.jit(flat))(*specs)
+            except Exception:
+                # Host callbacks (jax.debug.print, ESGRA(verbose=True)) cannot be serialised.
+                path = None
+        if exported is None:
+            # Not stored: lowered as the arguments are (with their shardings, if any).
+            lowered = jax.jit(flat).lower(*leaves)
+        else:
+            lowered = jax.jit(exported.call).lower(*leaves)
+            _write(path, exported, box["out"])
+        out = box["out"]
     else:
         exported, out = stored
+        lowered = jax.jit(exported.call).lower(*leaves)
     lower_s = time.perf_counter() - t
     t = time.perf_counter()
-    if exported is None:
-        compiled, hit = lowered.compile(compiler_options=compiler_options), False
-    else:
-        compiled, hit = _xla_compile(exported, leaves, compiler_options)
+    compiled, hit = _xla_compile(lowered, compiler_options)
     compile_s = time.perf_counter() - t
     source = {(False, False): "compiled", (False, True): "traced", (True, False): "recompiled"}.get(
         (stored is not None, hit), "loaded"

@@ -9,7 +9,6 @@ over a batch (`solve_batch`); the vehicle values are array leaves, so neither re
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import equinox as eqx
 import jax
@@ -18,6 +17,7 @@ import numpy as np
 from jax import Array, lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .._cache import compile_program
 from .._solve import simulate
 from ..nlp import ESGRA, Multipliers, minimize
 from ..physics import orbit_of
@@ -132,8 +132,7 @@ def _lanes(size: int) -> int:
     return size
 
 
-@eqx.filter_jit
-def _solve_batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
+def _batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
     # ESGRA's flat loop with the batch axis named: the cases do not wait for each other's nested loops,
     # and the re-linearisations are batched (ESGRA.loop, ESGRA.batch_axis).
     solver = dataclasses.replace(solver, batch_axis=_BATCH_AXIS, loop="flat")
@@ -195,48 +194,27 @@ def _place(values, z0, shard: bool):
     return values, z0
 
 
-_COMPILED: dict = {}
+def compiled(name: str, fun, *args, store: bool = True):
+    """(compiled `fun` for arguments like `args`, seconds to get it; 0 when this process had it already).
 
+    Programs go through stagejax's cache (`stagejax._cache`): within a process a second sweep of the
+    same configuration reuses the executable, and across processes the stored program and its XLA
+    executable are loaded instead of traced and compiled. XLA's default options: stagejax's CPU compiler
+    options slow the vmapped batch (nlp/_compile.py).
 
-def _signature(*args):
-    # What the jit cache would key on: the tree structure, the array shapes/dtypes/shardings and the
-    # values of the non-array leaves (floats, strings, functions are static under eqx.filter_jit).
-    leaves, treedef = jax.tree_util.tree_flatten(args)
-    key = []
-    for leaf in leaves:
-        if eqx.is_array(leaf):
-            key.append((leaf.shape, str(leaf.dtype), str(getattr(leaf, "sharding", None))))
-        else:
-            key.append(("static", leaf))
-    return treedef, tuple(key)
-
-
-def compiled(fun, *args):
-    """(compiled `fun` for arguments like `args`, compile seconds; 0 when it was compiled before).
-
-    Ahead-of-time compilation (`lower().compile()`) separates the compile time from the run time; the
-    executables are kept per signature so that a second sweep of the same configuration compiles nothing.
+    Arguments:
+        name: the program's name in the cache.
+        store: keep the program in the cache; False for arguments sharded over several devices (a
+            stored program is lowered for one device).
     """
-    try:
-        key = (fun, _signature(*args))
-        hash(key)
-    except TypeError:
-        key = None
-    if key is not None and key in _COMPILED:
-        return _COMPILED[key], 0.0
-    t = time.perf_counter()
-    # XLA's default options: stagejax's CPU compiler options slow the vmapped batch (nlp/_compile.py).
-    executable = fun.lower(*args).compile()
-    seconds = time.perf_counter() - t
-    if key is not None:
-        _COMPILED[key] = executable
-    return executable, seconds
+    program = compile_program(name, fun, *args, store=store)
+    return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
 def compile_case(tp, values: VehicleValues, z0, solver: ESGRA):
     """(run, compile_s): `run(values, z0)` solves one case with the jitted case function."""
-    executable, seconds = compiled(solve_case, tp, values, z0, solver)
-    return (lambda values, z0: executable(tp, values, z0, solver)), seconds
+    program, seconds = compiled("sweep_case", _case, tp, values, z0, solver)
+    return (lambda values, z0: program(tp, values, z0, solver)), seconds
 
 
 def compile_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = True):
@@ -246,11 +224,12 @@ def compile_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = Tr
         (run, compile_s): `run(values, z0)` solves one batch (placing it on the devices first).
     """
     values, z0 = _place(values, z0, shard)
-    executable, seconds = compiled(_solve_batch, tp, values, z0, solver)
+    sharded = shard and len(jax.devices()) > 1
+    program, seconds = compiled("sweep_batch", _batch, tp, values, z0, solver, store=not sharded)
 
     def run(values, z0):
         values, z0 = _place(values, z0, shard)
-        return executable(tp, values, z0, solver)
+        return program(tp, values, z0, solver)
 
     return run, seconds
 
@@ -273,6 +252,9 @@ def solve_batch(tp, values: VehicleValues, z0, solver: ESGRA, shard: bool = True
     """
     values, z0 = _place(values, z0, shard)
     return _solve_batch(tp, values, z0, solver)
+
+
+_solve_batch = eqx.filter_jit(_batch)
 
 
 def stack_values(rows: list[VehicleValues]) -> VehicleValues:
