@@ -1,5 +1,7 @@
-"""`python -m stagejax ...`: the same command line as the `stagejax` script."""
+"""`python -m stagejax ...`: the same command line as `stagejax ...`."""
+
+import sys
 
 from .cli import main
 
-raise SystemExit(main())
+sys.exit(main())

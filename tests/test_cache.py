@@ -1,0 +1,150 @@
+"""stagejax's cache of compiled programs (stagejax/_cache.py).
+
+What is checked: the stored-program key sees every structural change and ignores array values (so one
+program serves every data file of one structure); a fresh process loads every program of the main job and
+gets bit-identical results; the cache turned off gives the same results; an unwritable directory or a
+corrupt entry gives one warning and a correct run. The end-to-end checks run the command line in
+subprocesses, each with its own cache directory, so that they do not depend on the suite's cache.
+"""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stagejax import ESGRA, HermiteSimpson, MultipleShooting, _cache, transcribe
+from stagejax._solve import _run
+from stagejax.scenarios.vehicle_data import load_vehicle_data
+from stagejax.scenarios.vlm1 import vlm1_problem
+
+# The command-line tests' mesh (tests/test_cli.py, tests/test_vlm1.py, the notebooks): small and shared.
+SEGMENTS = 5
+
+
+def _key(tp, solver=None, z0=None):
+    z0 = jnp.zeros(tp.layout.size) if z0 is None else z0
+    return _cache.fingerprint("solve", _run, (tp, z0, ESGRA() if solver is None else solver), None)
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return transcribe(vlm1_problem("1"), HermiteSimpson(segments=SEGMENTS))
+
+
+def test_key_ignores_array_values(nominal):
+    # A data file that changes only numbers (the stage-2 Isp and structural ratio) keeps the key: the
+    # numbers are inputs of the compiled program.
+    data = load_vehicle_data()
+    vehicle = dataclasses.replace(
+        data.vehicle, isp=data.vehicle.isp.at[1].set(280.0), r=data.vehicle.r.at[1].set(0.12)
+    )
+    other = transcribe(vlm1_problem("1", data=dataclasses.replace(data, vehicle=vehicle)), nominal.method)
+    assert not np.allclose(np.asarray(other.problem.phases[3].dynamics.vehicle.isp), data.vehicle.isp)
+    assert _key(nominal) is not None
+    assert _key(other) == _key(nominal)
+    assert _key(nominal, z0=jnp.ones(nominal.layout.size)) == _key(nominal)
+
+
+def test_key_sees_every_structural_change(nominal):
+    keys = {
+        "nominal": _key(nominal),
+        "mesh": _key(transcribe(nominal.problem, HermiteSimpson(segments=SEGMENTS + 1))),
+        "transcription": _key(transcribe(nominal.problem, MultipleShooting(segments=SEGMENTS))),
+        "scenario": _key(transcribe(vlm1_problem("2"), nominal.method)),
+        "laws": _key(transcribe(vlm1_problem("1", free_attitude=True), nominal.method)),
+        "solver option": _key(nominal, ESGRA(eps_q=1e-9)),
+    }
+    assert None not in keys.values()
+    assert len(set(keys.values())) == len(keys), keys
+
+
+def test_code_outside_stagejax_is_not_stored():
+    # A function of the user's (here: of this test module) may read globals the key cannot see: no key,
+    # so it is traced every time (its XLA executable still comes from JAX's cache).
+    assert _cache.fingerprint("f", lambda x: x + 1.0, (jnp.zeros(3),), None) is None
+    program = _cache.compile_program("user_function", lambda x: 2.0 * x, np.arange(3.0))
+    assert program.source in ("compiled", "traced")
+    np.testing.assert_array_equal(np.asarray(program(np.arange(3.0))), [0.0, 2.0, 4.0])
+
+
+def _cli(cache: str, tmp_path: Path, tag: str) -> dict:
+    env = {**os.environ, "STAGEJAX_CACHE_DIR": cache}
+    out = tmp_path / tag
+    argv = [sys.executable, "-m", "stagejax", "solve", "vlm1", "--segments", str(SEGMENTS)]
+    proc = subprocess.run(
+        [*argv, "--out", str(out)], env=env, capture_output=True, text=True, timeout=900, check=False
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    record = json.loads((out / "vlm1_1_collocation.json").read_text())
+    record["stderr"] = proc.stderr
+    return record
+
+
+@pytest.mark.slow
+def test_fresh_process_loads_every_program_with_identical_results(tmp_path):
+    cache = str(tmp_path / "cache")
+    cold = _cli(cache, tmp_path, "cold")
+    warm = _cli(cache, tmp_path, "warm")
+    off = _cli("off", tmp_path, "off")
+    assert {p["source"] for p in cold["programs"]} <= {"compiled", "traced"}
+    assert {p["name"]: p["source"] for p in warm["programs"]} == {
+        p["name"]: "loaded" for p in cold["programs"]
+    }
+    assert {"simulate", "solve"} <= {p["name"] for p in warm["programs"]}
+    # The same program on the same machine: bit-identical, not merely close.
+    for other in (warm, off):
+        assert other["payload_kg"] == cold["payload_kg"]
+        assert other["cycles"] == cold["cycles"]
+        assert other["resim_final"] == cold["resim_final"]
+        assert other["history"] == cold["history"]
+    assert not list(Path("off").glob("*"))  # STAGEJAX_CACHE_DIR=off is not a directory name
+    assert "stagejax cache" not in cold["stderr"] + warm["stderr"] + off["stderr"]
+
+
+def _child(cache: str, code: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "STAGEJAX_CACHE_DIR": cache}
+    return subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600, check=False
+    )
+
+
+# Builds the VLM-1 problem (its derived numbers are a compiled program) and prints its state scale.
+_PROBLEM = (
+    "import numpy as np; from stagejax.scenarios.vlm1 import vlm1_problem; "
+    "print(repr(np.asarray(vlm1_problem('1').state_scale).tolist()))"
+)
+
+
+def test_unwritable_cache_dir_warns_once_and_runs(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    bad = _child(str(blocker / "cache"), _PROBLEM)
+    good = _child("off", _PROBLEM)
+    assert bad.returncode == 0, bad.stderr
+    assert bad.stderr.count("stagejax cache:") == 1
+    assert "not writable" in bad.stderr and "running without the cache" in bad.stderr
+    assert bad.stdout == good.stdout
+
+
+def test_corrupt_entries_are_recompiled(tmp_path):
+    cache = tmp_path / "cache"
+    first = _child(str(cache), _PROBLEM)
+    assert first.returncode == 0, first.stderr
+    stored = list((cache / "programs").glob("ascent_numbers-*.bin"))
+    executables = list((cache / "xla").glob("*-cache"))
+    assert stored and executables
+    for path in stored + executables:
+        path.write_bytes(b"garbage")
+    second = _child(str(cache), _PROBLEM)
+    assert second.returncode == 0, second.stderr
+    assert "ignoring the unreadable stored program" in second.stderr
+    assert second.stdout == first.stdout
+    # The corrupt stored program was replaced by a good one: a third run reads it without a warning.
+    third = _child(str(cache), _PROBLEM)
+    assert "unreadable" not in third.stderr and third.stdout == first.stdout
