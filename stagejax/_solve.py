@@ -8,6 +8,7 @@ mesh, and reports how well the problem's constraints hold on that independent tr
 
 from __future__ import annotations
 
+import concurrent.futures
 import time
 
 import equinox as eqx
@@ -98,13 +99,21 @@ def solve(
     solver = ESGRA() if solver is None else solver
     tp = transcribe(problem, transcription)
     programs = []
-    if guess is None:
+    # The solve's program depends on the guess's shape only: it is got (traced and compiled, or loaded)
+    # in a second thread while this one simulates the guess. XLA compiles without holding the GIL, so
+    # on a cold start the two compiles overlap.
+    stand_in = np.zeros(tp.layout.size)
+    options = compiler_options()
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(compile_program, "solve", _run, tp, stand_in, solver, compiler_options=options)
         with recorded_programs(programs):
-            z0 = tp.guess()
-    else:
-        z0 = np.asarray(guess, dtype=float)
-    program = compile_program("solve", _run, tp, z0, solver, compiler_options=compiler_options())
+            z0 = tp.guess() if guess is None else np.asarray(guess, dtype=float)
+        program = pending.result()
     programs.append((program.name, program.source, program.lower_s, program.compile_s))
+    if z0.shape != stand_in.shape:
+        raise ValueError(
+            f"solve(guess=...) must have shape {stand_in.shape}, the decision vector's; got {z0.shape}."
+        )
     t = time.perf_counter()
     result, trajectory, guess_trajectory = program(tp, z0, solver)
     jax.block_until_ready(result.x)

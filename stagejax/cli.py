@@ -23,6 +23,7 @@ from .scenarios.vlm1 import (
     DEFAULT_SEGMENTS,
     SCENARIOS,
     TRANSCRIPTIONS,
+    solve_vlm1,
     vlm1_problem,
     write_calibrated_ms3,
 )
@@ -120,9 +121,8 @@ def _load_data(path: Path | None):
 
 def _solve_case(scenario, transcription, segments, data, free_attitude=False):
     from . import _cache
-    from ._solve import simulate, solve
+    from ._solve import simulate
     from .report import summarize
-    from .scenarios.vlm1 import vlm1_solver, vlm1_transcription
 
     programs: list = []
     with _cache.recorded_programs(programs):
@@ -132,7 +132,9 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False):
         except ValueError as err:
             raise _UsageError(f"data file: {err}") from err
         print(f"solving VLM-1 {scenario} / {transcription}, {segments} segments per phase ...", flush=True)
-        solution = solve(problem, vlm1_transcription(transcription, segments), vlm1_solver())
+        solution = solve_vlm1(
+            scenario, transcription, segments, data=data, free_attitude=free_attitude, problem=problem
+        )
         resim = simulate(solution.problem, solution)
         summary = summarize(solution, scenario, transcription, data=data, resim=resim)
     summary["programs"] = _cache.program_records(programs)

@@ -112,6 +112,7 @@ def solve_vlm1(
     data: VehicleData | None = None,
     solver=None,
     free_attitude: bool = False,
+    problem: Problem | None = None,
 ):
     """Solve one VLM-1 case from the default guess.
 
@@ -122,13 +123,15 @@ def solve_vlm1(
         data: vehicle data (default: the packaged file).
         solver: an ESGRA instance (default `vlm1_solver()`).
         free_attitude: free piecewise-linear pitch and yaw in the exo-atmospheric phases.
+        problem: the problem of these arguments when the caller built it already (`vlm1_problem`).
 
     Returns:
         OCPSolution (see `stagejax.solve`).
     """
     from .._solve import solve
 
-    problem = vlm1_problem(scenario, data=data, free_attitude=free_attitude)
+    if problem is None:
+        problem = vlm1_problem(scenario, data=data, free_attitude=free_attitude)
     solver = vlm1_solver() if solver is None else solver
     return solve(problem, vlm1_transcription(transcription, segments), solver)
 
