@@ -16,6 +16,7 @@ import argparse
 import datetime
 import re
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -141,9 +142,16 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False):
     return solution, resim, summary
 
 
+def _preload_matplotlib() -> None:
+    # Imported while the solve runs (XLA releases the GIL): the figures at the end then start at once.
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+
 def _cmd_solve(args) -> int:
     from .report import case_figures, case_report, write_json
 
+    threading.Thread(target=_preload_matplotlib, daemon=True).start()
     data = _load_data(args.data)
     solution, resim, summary = _solve_case(
         args.scenario, args.transcription, args.segments, data, args.free_attitude

@@ -207,6 +207,10 @@ def test_bad_structure_raises_value_error():
         ESGRA(step_rule="golden")
     with pytest.raises(ValueError, match="scalar"):
         minimize(NLP(lambda x: x), jnp.ones(2))
+    # A supplied Jacobian of the wrong shape is refused while the solve is traced, before it compiles.
+    wrong = NLP(lambda x: x @ x, eq=lambda x: x[:1] - 1.0, eq_jac=lambda x: jnp.ones((2, 2)))
+    with pytest.raises(ValueError, match=r"NLP.eq_jac must return shape \(m_e, n\) = \(1, 2\)"):
+        minimize(wrong, jnp.ones(2))
 
 
 # ------------------------------------------------------------------------------------- options, jac

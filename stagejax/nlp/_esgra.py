@@ -193,18 +193,27 @@ class _Functions:
         if me == 0:
             je = jnp.zeros((0, n), self.dtype)
         elif self.nlp.eq_jac is not None:
-            je = jnp.asarray(self.nlp.eq_jac(x), self.dtype)
+            je = _checked_jacobian("eq_jac", self.nlp.eq_jac(x), (me, n), self.dtype)
         else:
             je = jax.jacfwd(self.eq)(x)
         if mi == 0:
             ji = jnp.zeros((0, n), self.dtype)
         elif self.nlp.ineq_jac is not None:
-            ji = jnp.asarray(self.nlp.ineq_jac(x), self.dtype)
+            ji = _checked_jacobian("ineq_jac", self.nlp.ineq_jac(x), (mi, n), self.dtype)
         else:
             ji = jax.jacfwd(self.ineq)(x)
         top = jnp.concatenate([je, jnp.zeros((me, mi), self.dtype)], axis=1)
         bottom = jnp.concatenate([ji, jnp.eye(mi, dtype=self.dtype)], axis=1)
         return jnp.concatenate([top, bottom], axis=0)
+
+
+def _checked_jacobian(name: str, jac, shape: tuple[int, int], dtype):
+    # Checked where the solve's own trace first meets it (a separate trace for the check alone would cost
+    # as much as tracing the Jacobian again).
+    if jnp.shape(jac) != shape:
+        kind = "m_e" if name == "eq_jac" else "m_i"
+        raise ValueError(f"NLP.{name} must return shape ({kind}, n) = {shape}; it returned {jnp.shape(jac)}.")
+    return jnp.asarray(jac, dtype)
 
 
 def _at_bounds(z, lb, ub):
@@ -1259,18 +1268,6 @@ def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> S
     _output_shape("objective", nlp.objective, x0, 0)
     (me,) = _output_shape("eq", nlp.eq, x0, 1)
     (mi,) = _output_shape("ineq", nlp.ineq, x0, 1)
-    if (
-        nlp.eq is not None
-        and nlp.eq_jac is not None
-        and _output_shape("eq_jac", nlp.eq_jac, x0, 2) != (me, n)
-    ):
-        raise ValueError(f"NLP.eq_jac must return shape (m_e, n) = {(me, n)}.")
-    if (
-        nlp.ineq is not None
-        and nlp.ineq_jac is not None
-        and _output_shape("ineq_jac", nlp.ineq_jac, x0, 2) != (mi, n)
-    ):
-        raise ValueError(f"NLP.ineq_jac must return shape (m_i, n) = {(mi, n)}.")
     for name in ("lower", "upper"):
         bound = getattr(nlp, name)
         if bound is not None and jnp.shape(bound) != (n,):
