@@ -188,8 +188,6 @@ def simulate(
         taus,
         rtol=rtol,
         atol=atol,
-        # The guess of this mesh saved at these points too: the same compiled program.
-        mesh_points=tuple(int(np.shape(ph.t)[0]) for ph in traj.phases),
     )
     traced = isinstance(hist[0].t, jax.core.Tracer)
     xp = jnp if traced else np

@@ -34,23 +34,21 @@ def control_values(problem: Problem, i: int, law_params, tau, t, x, p) -> Array:
 
 
 # The forward-simulated guess and the re-simulation of an optimum share one compiled program: the same
-# integrator and step limit, and one grid of saved points (`save_grid`: the union of the transcription's
-# mesh points and SAVED_POINTS uniform points, in normalised phase time). Each keeps the points it asked for.
+# integrator and step limit, and a grid of saved points of one length (`save_grid`: the union of the
+# points asked for, padded to SAVED_POINTS with repeats of the last point, which cost nothing).
 INTEGRATOR = diffrax.Dopri8()
 MAX_STEPS = 100_000
 SAVED_POINTS = 201
 
 
-def save_grid(save_taus, mesh_points=None) -> np.ndarray:
-    """The sorted union of every phase's `save_taus`, the uniform mesh points and SAVED_POINTS points.
+def save_grid(save_taus) -> np.ndarray:
+    """The sorted union of every phase's `save_taus`, padded with 1.0 to at least SAVED_POINTS entries.
 
     Arguments:
-        save_taus: per phase, the normalised times wanted.
-        mesh_points: per phase, the number of (uniform) mesh points of the transcription, or None.
+        save_taus: per phase, the normalised times wanted (0 first, 1 last).
     """
-    parts = [np.asarray(t, dtype=float) for t in save_taus] + [np.linspace(0.0, 1.0, SAVED_POINTS)]
-    parts += [np.linspace(0.0, 1.0, k) for k in mesh_points or ()]
-    return np.unique(np.concatenate(parts))
+    grid = np.unique(np.concatenate([np.asarray(t, dtype=float) for t in save_taus]))
+    return np.concatenate([grid, np.ones(max(SAVED_POINTS - len(grid), 0))])
 
 
 def simulate_phases(
@@ -64,7 +62,6 @@ def simulate_phases(
     atol: float = 1e-11,
     solver: diffrax.AbstractSolver | None = None,
     max_steps: int = MAX_STEPS,
-    mesh_points: tuple[int, ...] | None = None,
 ) -> tuple[list[PhaseHistory], Array]:
     """Integrate all phases in order from x0 under the control laws.
 
@@ -81,14 +78,12 @@ def simulate_phases(
         rtol, atol: tolerances of the adaptive step control (on scaled states); runtime values.
         solver: diffrax solver; default Dopri8 (`INTEGRATOR`).
         max_steps: step limit of each integration between two saved points.
-        mesh_points: per phase, the number of uniform mesh points of a transcription; the saved grid
-            includes them, so that the guess and the re-simulation of one mesh share a program.
 
     Returns:
         The per-phase histories, and (P,) booleans: whether each phase integrated successfully.
     """
     solver = INTEGRATOR if solver is None else solver
-    grid = save_grid(save_taus, mesh_points)
+    grid = save_grid(save_taus)
     ts, xs, us, ok = _run(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_steps)
     if not isinstance(ts, jax.core.Tracer):
         # Picked on the host: eager JAX would compile a program for every slice.
@@ -120,15 +115,15 @@ def _as_arrays(tree):
 def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_steps):
     """Integrate every phase under its control laws, saving at the normalised times `grid` (traceable).
 
-    One diffrax solve per interval of the grid, in a scan over the intervals inside a scan over the
-    phases; the phase index selects the phase's control laws (a switch) and its dynamics (stacked by
+    One diffrax solve per interval of the grid (an empty interval takes no step), in a scan over the
+    intervals inside a scan over the phases; the phase index selects the phase's control laws (a switch) and its dynamics (stacked by
     structure, as in the transcriptions). So the program holds one integrator whatever the number of
     phases, and the grid, the tolerances and every number of the problem are runtime inputs. (Saving
     with `SaveAt(ts=...)` instead would put host callbacks, diffrax's checks of the times, into the
     program, and a program with callbacks cannot be stored.)
 
     Arguments:
-        grid: (K,) increasing normalised save times, from 0 to 1.
+        grid: (K,) non-decreasing normalised save times, from 0 to 1.
         rtol, atol: scalar tolerances.
         Other arguments as in `simulate_phases`.
 

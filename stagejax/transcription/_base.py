@@ -400,7 +400,7 @@ class TranscribedProblem(eqx.Module):
         taus = tuple(np.asarray(self.method.point_taus(s)) for s in lay.segments)
 
         def run(params):
-            hist, _ = simulate_phases(prob, durations, params, p, prob.x0, taus, mesh_points=lay.points)
+            hist, _ = simulate_phases(prob, durations, params, p, prob.x0, taus)
             return hist
 
         for _ in range(passes):
