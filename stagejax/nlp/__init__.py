@@ -1,5 +1,6 @@
 """stagejax.nlp: the NLP container and the ESGRA solver (sequential gradient-restoration, extended)."""
 
+from ._adjoint import ImplicitAdjoint as ImplicitAdjoint
 from ._compile import aot_compile as aot_compile
 from ._compile import compiler_options as compiler_options
 from ._esgra import ESGRA as ESGRA

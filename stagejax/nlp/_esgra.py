@@ -33,6 +33,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array
 
+from ._adjoint import ImplicitAdjoint
 from ._compile import compiler_options
 from ._gram import GramStructure, StructuredGram, augment, structured_gram
 from ._nlp import NLP
@@ -1218,19 +1219,45 @@ def _output_shape(name: str, func: Callable | None, x0, expected_ndim: int) -> t
     return tuple(out.shape)
 
 
-def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> Solution:
+def _run(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
+    """The jitted solve, with stagejax's compiler options when called outside any trace."""
+    # Compiler options belong to the outermost jit: only a call at top level (no traced input) sets them;
+    # a call inside a jit on untraced data is told so by JAX and compiles with its caller's options.
+    # Decided here, inside the differentiable wrapper, so that the primal solve of a top-level jax.grad
+    # (whose primal inputs are concrete there) runs the same program as a plain call.
+    traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((nlp, x0)))
+    options = () if traced else tuple(sorted((compiler_options() or {}).items()))
+    try:
+        return _jitted_solve(options)(nlp, x0, solver, n, me, mi)
+    except ValueError as e:
+        if not options or "compiler_options" not in str(e):
+            raise
+        return _jitted_solve(())(nlp, x0, solver, n, me, mi)
+
+
+def minimize(
+    nlp: NLP,
+    x0,
+    solver: ESGRA | None = None,
+    throw: bool = True,
+    adjoint: ImplicitAdjoint | None = None,
+) -> Solution:
     """Minimise an NLP from the guess x0.
 
     The guess is first moved into the bounds (clipped) and restored to feasibility; slacks start at the
     inequality margins. Works under `jax.jit` and `eqx.filter_vmap` (use `throw=False` there and read the
-    per-case `success`/`status`).
+    per-case `success`/`status`), and under `jax.grad`, `jax.jvp` and `jax.jacfwd` with respect to the
+    NLP's array leaves (see `adjoint`); the iterates do not depend on whether the solve is differentiated.
 
     Arguments:
         nlp: the problem.
         x0: (n,) initial guess.
         solver: the ESGRA options (default `ESGRA()`).
-        throw: raise when the solve does not converge; when False, never raise and report through
-            `Solution.success` and `Solution.status`.
+        throw: raise when the solve does not converge, or, when differentiated, where the derivative of
+            the optimum does not exist; when False, never raise, report through `Solution.success` and
+            `Solution.status`, and give NaN derivatives where they do not exist.
+        adjoint: how the optimum is differentiated (default `ImplicitAdjoint()`: the implicit function
+            theorem on the KKT conditions at the returned point; x0 gets a zero derivative).
 
     Returns:
         A `Solution`.
@@ -1238,8 +1265,8 @@ def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> S
     Raises:
         ValueError: at trace time, when x0 is not a 1-D array or the NLP's functions or bounds have shapes
             inconsistent with it.
-        EquinoxRuntimeError: at run time, with throw=True, when the solve fails; the message is the
-            `Status` message.
+        EquinoxRuntimeError: at run time, with throw=True, when the solve fails (the message is the
+            `Status` message) or its derivative does not exist (the message says why).
     """
     if not isinstance(nlp, NLP):
         raise ValueError(f"minimize(nlp=...) expects an NLP, got {type(nlp).__name__}.")
@@ -1277,16 +1304,11 @@ def minimize(nlp: NLP, x0, solver: ESGRA | None = None, throw: bool = True) -> S
         if not isinstance(lower, jax.core.Tracer) and not isinstance(upper, jax.core.Tracer):
             if np.any(np.asarray(lower) > np.asarray(upper)):
                 raise ValueError("NLP.lower must not exceed NLP.upper: the bounds are empty.")
-    # Compiler options belong to the outermost jit: only a call at top level (no traced input) sets them;
-    # a call inside a jit on untraced data is told so by JAX and compiles with its caller's options.
-    traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((nlp, x0)))
-    options = () if traced else tuple(sorted((compiler_options() or {}).items()))
-    try:
-        sol = _jitted_solve(options)(nlp, x0, solver, n, me, mi)
-    except ValueError as e:
-        if not options or "compiler_options" not in str(e):
-            raise
-        sol = _jitted_solve(())(nlp, x0, solver, n, me, mi)
+    if adjoint is None:
+        adjoint = ImplicitAdjoint()
+    if not isinstance(adjoint, ImplicitAdjoint):
+        raise ValueError(f"minimize(adjoint=...) expects an ImplicitAdjoint, got {type(adjoint).__name__}.")
+    sol = adjoint.solve(lambda nlp, x0: _run(nlp, x0, solver, n, me, mi), nlp, x0, throw)
     if throw:
         # Thread the check through every output, so that it runs whichever field a jitted caller uses.
         sol = sol.status.error_if(sol, ~sol.success)

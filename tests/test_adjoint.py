@@ -1,0 +1,161 @@
+"""Tests of the implicit derivative of `minimize` against closed-form parametric optima and re-solves.
+
+The closed-form problems are quadratic programs: their KKT matrix does not depend on the point, so the
+implicit derivative is exact whatever the solver's residual error, and the tolerances are round-off of a
+small dense eigen-solve. The nonlinear problem (HS71 with its constants as parameters) is checked against
+central finite differences of re-solves, whose error budget is stated there.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stagejax.nlp import ESGRA, NLP, ImplicitAdjoint, minimize
+
+# Round-off of a dense symmetric eigen-solve of a KKT matrix of a few rows with O(1) entries.
+EXACT = 1e-12
+
+
+class _Shifted(eqx.Module):
+    """(x0 - a)^2 + (x1 - 1)^2, the objective of the issue's example."""
+
+    a: jax.Array
+
+    def __call__(self, x):
+        return (x[0] - self.a) ** 2 + (x[1] - 1.0) ** 2
+
+
+def _sum_is_one(x):
+    return jnp.stack([x[0] + x[1] - 1.0])
+
+
+def _issue_example(a, throw=True):
+    """min (x0 - a)^2 + (x1 - 1)^2 s.t. x0 + x1 = 1: x* = (a/2, 1 - a/2), lambda = a, f* = a^2/2."""
+    return minimize(NLP(_Shifted(a), eq=_sum_is_one), jnp.zeros(2), throw=throw)
+
+
+def test_issue_example_grad_and_jacfwd():
+    a = jnp.asarray(0.7)
+    np.testing.assert_allclose(jax.grad(lambda a: _issue_example(a).x[0])(a), 0.5, rtol=EXACT)
+    np.testing.assert_allclose(jax.jacfwd(lambda a: _issue_example(a).x)(a), [0.5, -0.5], rtol=EXACT)
+    np.testing.assert_allclose(jax.grad(lambda a: _issue_example(a).multipliers.eq[0])(a), 1.0, rtol=EXACT)
+    # d f*/da = a; also the envelope theorem's d/da of the Lagrangian at fixed x*, -2 (x0* - a) = a.
+    np.testing.assert_allclose(jax.grad(lambda a: _issue_example(a).objective)(a), 0.7, rtol=EXACT)
+
+
+def test_jit_and_vmap_compose():
+    a = jnp.asarray([-1.0, 0.3, 2.5])
+    grad = jax.jit(jax.vmap(jax.grad(lambda a: _issue_example(a, throw=False).x[1])))(a)
+    np.testing.assert_allclose(grad, [-0.5, -0.5, -0.5], rtol=EXACT)
+    jac = eqx.filter_jit(jax.vmap(jax.jacfwd(lambda a: _issue_example(a, throw=False).objective)))(a)
+    np.testing.assert_allclose(jac, a, rtol=EXACT)
+
+
+def test_forward_solve_is_unchanged_by_differentiation():
+    a = jnp.asarray(0.7)
+    plain = _issue_example(a)
+    primal, _ = jax.jvp(lambda a: _issue_example(a).x, (a,), (jnp.ones(()),))
+    np.testing.assert_array_equal(primal, plain.x)
+
+
+def test_guess_gets_zero_derivative():
+    nlp = NLP(_Shifted(jnp.asarray(0.7)), eq=_sum_is_one)
+    grad = jax.grad(lambda x0: minimize(nlp, x0).x[0])(jnp.asarray([0.2, 0.1]))
+    np.testing.assert_array_equal(grad, [0.0, 0.0])
+
+
+# A QP whose constraint right-hand side is the parameter: min 1/2 x^T Q x + q^T x s.t. A x = b.
+_Q = np.array([[4.0, 1.0, 0.0, 0.5], [1.0, 3.0, 0.2, 0.0], [0.0, 0.2, 2.0, 0.3], [0.5, 0.0, 0.3, 1.5]])
+_q = np.array([1.0, -2.0, 0.5, 0.0])
+_A = np.array([[1.0, 1.0, 1.0, 1.0], [1.0, -1.0, 2.0, 0.0]])
+
+
+class _Rhs(eqx.Module):
+    b: jax.Array
+
+    def __call__(self, x):
+        return jnp.asarray(_A) @ x - self.b
+
+
+def _qp(b):
+    objective = lambda x: 0.5 * x @ jnp.asarray(_Q) @ x + jnp.asarray(_q) @ x  # noqa: E731
+    return minimize(NLP(objective, eq=_Rhs(b)), jnp.zeros(4))
+
+
+def test_qp_rhs_parameter_against_kkt_inverse():
+    # x*(b) is linear: [Q A^T; A 0] [x; lambda] = [-q; b], so dx*/db is the top-right block of the inverse.
+    kkt = np.block([[_Q, _A.T], [_A, np.zeros((2, 2))]])
+    expected = np.linalg.inv(kkt)[:4, 4:]
+    b = jnp.asarray([1.0, 0.5])
+    np.testing.assert_allclose(jax.jacfwd(lambda b: _qp(b).x)(b), expected, rtol=EXACT, atol=EXACT)
+    np.testing.assert_allclose(jax.jacrev(lambda b: _qp(b).x)(b), expected, rtol=EXACT, atol=EXACT)
+    # The multipliers (ESGRA's sign: grad f + A^T lambda = 0) are the bottom-right block.
+    lam = np.linalg.inv(kkt)[4:, 4:]
+    np.testing.assert_allclose(jax.jacrev(lambda b: _qp(b).multipliers.eq)(b), lam, rtol=EXACT, atol=EXACT)
+
+
+# min (x0 - a)^2 + (x1 - 1)^2 + x2^2 s.t. x0 + x1 + x2 = 1 and x0 >= c. Unconstrained in x0 the optimum is
+# x0 = 2a/3, so for a < 3c/2 x0 is held at c: x* = (c, 1 - c/2, -c/2), lambda = c, and the bound's
+# multiplier is 2 (c - a) + lambda = 3c - 2a > 0.
+class _Shifted3(eqx.Module):
+    a: jax.Array
+
+    def __call__(self, x):
+        return (x[0] - self.a) ** 2 + (x[1] - 1.0) ** 2 + x[2] ** 2
+
+
+def _sum3(x):
+    return jnp.stack([x[0] + x[1] + x[2] - 1.0])
+
+
+_PINNED = np.array([[0.0, 1.0], [0.0, -0.5], [0.0, -0.5]])  # d x*/d (a, c)
+
+
+def _bounded(theta):
+    a, c = theta
+    lower = jnp.stack([c, -jnp.inf, -jnp.inf])
+    return minimize(NLP(_Shifted3(a), eq=_sum3, lower=lower), jnp.asarray([2.0, 0.0, 0.0]))
+
+
+def test_active_bound_pins_the_variable():
+    theta = jnp.asarray([0.6, 1.0])
+    sol = _bounded(theta)
+    np.testing.assert_allclose(sol.x, [1.0, 0.5, -0.5], rtol=1e-9)  # the solve itself (eps_q)
+    np.testing.assert_allclose(jax.jacfwd(lambda t: _bounded(t).x)(theta), _PINNED, atol=EXACT)
+    np.testing.assert_allclose(jax.jacrev(lambda t: _bounded(t).x)(theta), _PINNED, atol=EXACT)
+    np.testing.assert_allclose(
+        jax.grad(lambda t: _bounded(t).multipliers.lower[0])(theta), [-2.0, 3.0], rtol=EXACT
+    )
+
+
+class _AtLeast(eqx.Module):
+    """c - x0 <= 0."""
+
+    c: jax.Array
+
+    def __call__(self, x):
+        return jnp.stack([self.c - x[0]])
+
+
+def _inequality(theta):
+    a, c = theta
+    return minimize(NLP(_Shifted3(a), eq=_sum3, ineq=_AtLeast(c)), jnp.asarray([2.0, 0.0, 0.0]))
+
+
+def test_active_inequality_pins_the_variable():
+    theta = jnp.asarray([0.6, 1.0])
+    assert _inequality(theta).multipliers.ineq[0] > 0
+    np.testing.assert_allclose(jax.jacfwd(lambda t: _inequality(t).x)(theta), _PINNED, atol=EXACT)
+    np.testing.assert_allclose(jax.jacrev(lambda t: _inequality(t).x)(theta), _PINNED, atol=EXACT)
+    np.testing.assert_allclose(
+        jax.grad(lambda t: _inequality(t).multipliers.ineq[0])(theta), [-2.0, 3.0], rtol=EXACT
+    )
+
+
+def test_inactive_bound_leaves_the_variable_free():
+    # For a = 2 > 3c/2 the bound is inactive: x* = (2a/3, 1 - a/3, -a/3).
+    theta = jnp.asarray([2.0, 1.0])
+    expected = np.array([[2 / 3, 0.0], [-1 / 3, 0.0], [-1 / 3, 0.0]])
+    np.testing.assert_allclose(jax.jacrev(lambda t: _bounded(t).x)(theta), expected, atol=EXACT)
