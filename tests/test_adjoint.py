@@ -159,3 +159,129 @@ def test_inactive_bound_leaves_the_variable_free():
     theta = jnp.asarray([2.0, 1.0])
     expected = np.array([[2 / 3, 0.0], [-1 / 3, 0.0], [-1 / 3, 0.0]])
     np.testing.assert_allclose(jax.jacrev(lambda t: _bounded(t).x)(theta), expected, atol=EXACT)
+
+
+# HS71 with its constants as parameters p: min x0 x3 (x0 + x1 + x2) + p0 x2 s.t. sum x^2 = 40 p1,
+# x0 x1 x2 x3 >= 25 p2, 1 <= x <= 5. At p = 1 (the book's problem) x0 is held at its lower bound and the
+# inequality is active, with positive multipliers: every part of the adjoint is exercised.
+def _hs71_f(p, x):
+    return x[0] * x[3] * (x[0] + x[1] + x[2]) + p[0] * x[2]
+
+
+def _hs71_c(p, x):
+    return jnp.stack([jnp.sum(x**2) - 40.0 * p[1]])
+
+
+def _hs71_d(p, x):
+    return jnp.stack([25.0 * p[2] - jnp.prod(x)])
+
+
+# Q <= 1e-16 leaves |grad L| <= 1e-8 on the free variables, which the finite differences below divide
+# by their step; the solve reaches it in a few cycles.
+TIGHT = ESGRA(eps_q=1e-16)
+
+
+@eqx.filter_jit
+def _hs71(p):
+    nlp = NLP(
+        eqx.Partial(_hs71_f, p),
+        eq=eqx.Partial(_hs71_c, p),
+        ineq=eqx.Partial(_hs71_d, p),
+        lower=jnp.ones(4),
+        upper=jnp.full(4, 5.0),
+    )
+    return minimize(nlp, jnp.asarray([1.0, 5.0, 5.0, 1.0]), TIGHT, throw=False)
+
+
+def _outputs(sol):
+    m = sol.multipliers
+    return jnp.concatenate([sol.x, sol.objective[None], m.eq, m.ineq, m.lower[:1]])
+
+
+def test_nonlinear_problem_against_finite_differences_of_resolves():
+    p = jnp.ones(3)
+    sol = _hs71(p)
+    assert bool(sol.success) and sol.multipliers.lower[0] > 0 and sol.multipliers.ineq[0] > 0
+    forward = jax.jacfwd(lambda p: _outputs(_hs71(p)))(p)
+    reverse = jax.jacrev(lambda p: _outputs(_hs71(p)))(p)
+    # Central differences with h = 1e-4: truncation ~h^2 |x'''| ~ 1e-8, and the re-solves' error
+    # (|grad L| <= 1e-8, P <= 1e-20) over 2h adds ~1e-7 at most; 1e-6 relative to the largest entry of
+    # each output's row covers both with a margin and still fails for any wrong term of the KKT system.
+    h = 1e-4
+    fd = jnp.stack(
+        [(_outputs(_hs71(p.at[k].add(h))) - _outputs(_hs71(p.at[k].add(-h)))) / (2 * h) for k in range(3)],
+        axis=1,
+    )
+    scale = np.maximum(np.abs(np.asarray(fd)).max(axis=1, keepdims=True), 1e-3)
+    np.testing.assert_array_less(np.abs(np.asarray(forward - fd)) / scale, 1e-6)
+    # Forward and reverse mode are the same linear map, transposed: round-off apart.
+    np.testing.assert_allclose(reverse, forward, rtol=1e-12, atol=1e-12)
+    # The pinned x0 does not move; its derivative is exactly zero.
+    np.testing.assert_array_equal(forward[0], 0.0)
+
+
+def test_nonlinear_problem_vmapped_gradient_equals_single():
+    ps = jnp.asarray([[1.0, 1.0, 1.0], [1.01, 0.99, 1.02]])
+    batched = eqx.filter_vmap(jax.grad(lambda p: _hs71(p).x[3]))(ps)
+    # The batched program rounds differently, so its solve may stop at another last iterate within the
+    # tolerance (|grad L| <= 1e-8 on O(1) variables); the derivative at it differs by as much, relatively.
+    for p, g in zip(ps, batched, strict=True):
+        np.testing.assert_allclose(g, jax.grad(lambda p: _hs71(p).x[3])(p), rtol=1e-7)
+
+
+# Where the derivative does not exist: NaN with throw=False, an error that says why with throw=True.
+def _weak_bound(a, throw):
+    # min (x0 - a)^2 + (x1 - 1)^2, x0 >= 0, at a = 0: x0* = 0 with a zero bound multiplier.
+    nlp = NLP(_Shifted(a), lower=jnp.asarray([0.0, -jnp.inf]))
+    return minimize(nlp, jnp.asarray([1.0, 0.0]), throw=throw)
+
+
+def _dependent(x):
+    return jnp.stack([x[0] + x[1] - 1.0, 2.0 * x[0] + 2.0 * x[1] - 2.0])
+
+
+def _rank_deficient(a, throw):
+    # The issue's example with its constraint stated twice: LICQ fails (the optimum itself is regular).
+    return minimize(NLP(_Shifted(a), eq=_dependent), jnp.zeros(2), throw=throw)
+
+
+class _Saddle(eqx.Module):
+    a: jax.Array
+
+    def __call__(self, x):
+        return x[0] ** 2 - x[1] ** 2 + self.a * x[0]
+
+
+def _saddle(a, throw):
+    # From x1 = 0 the gradient never leaves the x1 = 0 line: ESGRA converges to the saddle (-a/2, 0).
+    return minimize(NLP(_Saddle(a)), jnp.asarray([1.0, 0.0]), throw=throw)
+
+
+def _unconverged(a, throw):
+    nlp = NLP(_Shifted(a), eq=_sum_is_one)
+    return minimize(nlp, jnp.asarray([3.0, -4.0]), ESGRA(max_cycles=1), throw=throw)
+
+
+@pytest.mark.parametrize(
+    "solve, message",
+    [
+        (_weak_bound, "degenerate active set"),
+        (_rank_deficient, "singular KKT matrix"),
+        (_saddle, "wrong inertia"),
+        (_unconverged, "did not converge"),
+    ],
+)
+def test_no_derivative_gives_nan_or_error(solve, message):
+    a = jnp.asarray(0.0) if solve is _weak_bound else jnp.asarray(0.4)
+    assert bool(solve(a, False).success) == (solve is not _unconverged)
+    assert np.all(np.isnan(jax.grad(lambda a: solve(a, False).x[0])(a)))
+    assert np.all(np.isnan(jax.jacfwd(lambda a: solve(a, False).x)(a)))
+    with pytest.raises(Exception, match=message):
+        jax.block_until_ready(eqx.filter_jit(jax.grad(lambda a: solve(a, True).x[0]))(a))
+
+
+def test_adjoint_options_are_validated():
+    with pytest.raises(ValueError, match="degeneracy_tol"):
+        ImplicitAdjoint(degeneracy_tol=0.0)
+    with pytest.raises(ValueError, match="adjoint"):
+        minimize(NLP(_Shifted(jnp.asarray(0.0))), jnp.zeros(2), adjoint="implicit")

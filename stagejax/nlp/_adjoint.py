@@ -128,8 +128,11 @@ class ImplicitAdjoint(eqx.Module):
         n = x.shape[0]
         mult = sol.multipliers
         me, mi = mult.eq.shape[0], mult.ineq.shape[0]
-        dynamic, static = eqx.partition(nlp, eqx.is_inexact_array)
-        t_dynamic = jax.tree.map(lambda p, t: jnp.zeros_like(p) if t is None else t, dynamic, t_nlp)
+        # Differentiate in the leaves that carry a tangent (None: a symbolic zero, or not differentiable).
+        spec = jax.tree.map(lambda t: t is not None, t_nlp, is_leaf=lambda t: t is None)
+        dynamic, static = eqx.partition(nlp, spec)
+        dynamic = jax.tree.map(jnp.asarray, dynamic)
+        t_dynamic = eqx.filter(t_nlp, spec)
 
         def functions(dyn):
             return _Functions(eqx.combine(dyn, static), me, mi, dtype)
