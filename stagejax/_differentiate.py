@@ -1,0 +1,61 @@
+"""Differentiable optimal-control solves: the optimum of a transcribed problem as a traceable function.
+
+`solve_transcribed(tp, z0)` runs ESGRA on the transcribed problem's NLP and unpacks the optimum; it is
+pure JAX, so `jax.grad`, `jax.jacfwd`, `jax.jit` and `jax.vmap` compose with it. The derivative flows
+from every numeric leaf of `tp` (those of its `Problem`: vehicle data, target orbit, fixed phase times,
+bounds) through `minimize`'s implicit adjoint (`stagejax.nlp.ImplicitAdjoint`) to any function of the
+returned decision vector and trajectory. To differentiate with respect to a value of the problem, put the
+traced value into `tp` inside the differentiated function (`eqx.tree_at` on `tp.problem`, or
+`stagejax.sweeps.set_vehicle_values` for the vehicle's technology levels, which sit in several places).
+
+The guess z0 is an input, not differentiated (the optimum does not depend on it): `stagejax.solve`
+builds it by a forward simulation (`TranscribedProblem.guess`), outside the differentiated function.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+from jax import Array
+
+from .nlp import ESGRA, Solution, minimize
+from .transcription import Trajectory, TranscribedProblem
+
+__all__ = ["Optimum", "solve_transcribed"]
+
+
+class Optimum(eqx.Module):
+    """The differentiable part of a solve's outcome.
+
+    Attributes:
+        z: the optimal decision vector (non-dimensional).
+        trajectory: its trajectory in physical units (`TranscribedProblem.unpack`).
+        result: the NLP solver's `Solution` (status, multipliers; x, objective and multipliers carry
+            derivatives, the diagnostics do not).
+    """
+
+    z: Array
+    trajectory: Trajectory
+    result: Solution
+
+
+def solve_transcribed(
+    tp: TranscribedProblem, z0: Array, solver: ESGRA | None = None, throw: bool = False
+) -> Optimum:
+    """Solve a transcribed problem from the guess z0, differentiably in the problem's numeric leaves.
+
+    Arguments:
+        tp: the transcribed problem (`stagejax.transcription.transcribe`).
+        z0: (n,) the guess (e.g. `tp.guess()`); it gets a zero derivative.
+        solver: the ESGRA options (default `ESGRA()`).
+        throw: raise when the solve does not converge or, when differentiated, where its derivative does
+            not exist; when False, read `Optimum.result.success`, and derivatives are NaN where they do not
+            exist.
+
+    Returns:
+        The `Optimum`.
+
+    Raises:
+        EquinoxRuntimeError: with throw=True, as `stagejax.nlp.minimize`.
+    """
+    sol = minimize(tp.nlp, z0, solver=solver, throw=throw)
+    return Optimum(sol.x, tp.unpack(sol.x), sol)
