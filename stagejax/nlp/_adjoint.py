@@ -289,4 +289,11 @@ def _differentiable_solve_jvp(primals, tangents, *, primal, adjoint, throw):
     sol = primal(nlp, x0)
     if t_nlp is None:
         t_nlp = jax.tree.map(lambda _: None, nlp)
-    return sol, adjoint.tangent(nlp, sol, t_nlp, throw)
+    return sol, _tangent(adjoint, nlp, sol, t_nlp, throw)
+
+
+# Jitted so that a jax.grad at top level does not run the Hessian and the KKT solve op by op; inside a
+# caller's jit it is inlined, and JAX still linearises and transposes through it.
+@eqx.filter_jit
+def _tangent(adjoint: ImplicitAdjoint, nlp: NLP, sol: Solution, t_nlp, throw: bool) -> Solution:
+    return adjoint.tangent(nlp, sol, t_nlp, throw)
