@@ -24,7 +24,9 @@ and transposing its tangent part. That part is linear in the input tangents: a `
 functions in their parameters at the fixed optimum, and products with matrices computed from the primal
 solve alone (the eigendecomposition of K), so it transposes. The cost of this choice: reverse mode needs
 the NLP's functions to be transposable after linearisation (no `lax.while_loop` of a dynamic trip count in
-their tangents; algebraic transcriptions such as Hermite-Simpson qualify).
+their tangents; algebraic transcriptions such as Hermite-Simpson qualify). Whatever the mode, the Hessian
+of the Lagrangian is formed forward-over-reverse, so the NLP's functions must be reverse-differentiable:
+a multiple-shooting NLP whose integrals use `diffrax.ForwardMode` is not supported yet.
 
 The active set is read from the `Solution`'s multipliers, which ESGRA sets exactly to zero for the
 constraints it does not hold: a bound or an inequality is active where its multiplier is non-zero.
