@@ -116,9 +116,10 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     """Integrate every phase under its control laws, saving at the normalised times `grid` (traceable).
 
     One diffrax solve per interval of the grid (an empty interval takes no step), in a scan over the
-    intervals inside a scan over the phases; the phase index selects the phase's control laws (a switch) and its dynamics (stacked by
-    structure, as in the transcriptions). So the program holds one integrator whatever the number of
-    phases, and the grid, the tolerances and every number of the problem are runtime inputs. (Saving
+    intervals inside a scan over the phases; the phase index selects the phase's control laws (a
+    switch) and its dynamics (stacked by structure, as in the transcriptions). So the program holds one
+    integrator whatever the number of phases, and the grid, the tolerances and every number of the
+    problem are runtime inputs. (Saving
     with `SaveAt(ts=...)` instead would put host callbacks, diffrax's checks of the times, into the
     program, and a program with callbacks cannot be stored.)
 
