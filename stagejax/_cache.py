@@ -116,8 +116,9 @@ def enable_cache() -> Path | None:
             return None
         if not jax.config.jax_compilation_cache_dir:
             jax.config.update("jax_compilation_cache_dir", str(path / "xla"))
-            # Every compiled program of a solve is worth keeping; the many tiny ones take < 0.1 s.
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+            # Every program is kept, however quick its compile: a stored program whose executable were
+            # missing would be compiled again on every run, and loading beats even a short compile.
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
             jax.config.update("jax_compilation_cache_max_size", _XLA_CACHE_BYTES)
             from jax._src import compilation_cache
 
