@@ -20,6 +20,8 @@ import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
+from ._differentiate import Optimum as Optimum  # noqa: E402
+from ._differentiate import solve_transcribed as solve_transcribed  # noqa: E402
 from ._solve import OCPSolution as OCPSolution  # noqa: E402
 from ._solve import Resimulation as Resimulation  # noqa: E402
 from ._solve import simulate as simulate  # noqa: E402
@@ -27,6 +29,7 @@ from ._solve import solve as solve  # noqa: E402
 from .nlp import ESGRA as ESGRA  # noqa: E402
 from .nlp import NLP as NLP  # noqa: E402
 from .nlp import History as History  # noqa: E402
+from .nlp import ImplicitAdjoint as ImplicitAdjoint  # noqa: E402
 from .nlp import Multipliers as Multipliers  # noqa: E402
 from .nlp import Solution as Solution  # noqa: E402
 from .nlp import Status as Status  # noqa: E402

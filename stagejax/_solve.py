@@ -18,7 +18,8 @@ import numpy as np
 from jax import Array
 
 from ._cache import compile_program, program_records, recorded_programs
-from .nlp import ESGRA, compiler_options, minimize
+from ._differentiate import solve_transcribed
+from .nlp import ESGRA, compiler_options
 from .problem import Boundary, Problem, simulate_phases
 from .problem._simulate import make_boundary
 from .transcription import HermiteSimpson, Trajectory, TranscribedProblem, transcribe
@@ -68,9 +69,9 @@ class OCPSolution(eqx.Module):
 
 
 def _run(tp: TranscribedProblem, z0, solver):
-    # One program: the solve and the unpacking of its result and of its guess.
-    result = minimize(tp.nlp, z0, solver=solver, throw=False)
-    return result, tp.unpack(result.x), tp.unpack(z0)
+    # One program: the (differentiable) solve and the unpacking of its result and of its guess.
+    optimum = solve_transcribed(tp, z0, solver)
+    return optimum.result, optimum.trajectory, tp.unpack(z0)
 
 
 def solve(
@@ -88,6 +89,10 @@ def solve(
         solver: default `ESGRA()`.
         guess: initial decision vector; default the forward simulation of the laws' guesses.
         throw: raise a RuntimeError with the solver's status message when it does not converge.
+
+    The compiled solve is not itself differentiable: for derivatives of the optimum with respect to the
+    problem's numbers, call `stagejax.solve_transcribed(tp, z0)` inside `jax.grad` / `jax.jacfwd`, with
+    `tp = transcribe(problem, transcription)` and `z0 = tp.guess()` built outside.
 
     Returns:
         OCPSolution with the trajectory, the solver result and the compile and warm solve times.
