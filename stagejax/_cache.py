@@ -12,10 +12,13 @@ Two layers, both in one cache directory:
   the stagejax source and the versions of its libraries. Numbers held in arrays (vehicle data, targets,
   grid values) are arguments, not part of the key: one program serves every data file of one structure.
 
-Only functions whose code the fingerprint can vouch for are stored: functions, classes and modules of
-stagejax and of the libraries it is built on (their source is pinned by the stagejax source digest and the
-library versions). A problem built from a user's own functions is traced every time and still finds its
-XLA executable in the JAX cache.
+Functions count by their code, their defaults and closures, and, outside stagejax and its libraries
+(whose source the key pins), by the values of the module globals they name; a user's class counts by its
+methods and class constants. A structure holding anything else the fingerprint does not know (an open
+file, an object of an unknown type) gets no stored program: it is traced on every run and still finds
+its XLA executable in the JAX cache. What the fingerprint cannot see is state read through something it
+does not follow (a global reached through an attribute of a module, say): code whose behaviour changes
+that way between runs must run with the cache off.
 
 The directory is `$STAGEJAX_CACHE_DIR`, else `$XDG_CACHE_HOME/stagejax`, else `~/.cache/stagejax`;
 `STAGEJAX_CACHE_DIR=off` turns both layers off. An unwritable directory, a full disk or a corrupt entry
@@ -198,19 +201,24 @@ def _fingerprint(obj, out: list, const: bool, seen: dict) -> None:
         out.append(("enum", type(obj).__module__, type(obj).__qualname__, obj.name))
         return
     if isinstance(obj, type):
-        if not _trusted_module(obj.__module__):
-            raise _Untrusted(f"class {obj.__qualname__} of {obj.__module__}")
         out.append(("class", obj.__module__, obj.__qualname__))
+        if not _trusted_module(obj.__module__):
+            _user_class(obj, out, seen)
         return
     if isinstance(obj, types.FunctionType):
-        if not _trusted_module(obj.__module__):
-            raise _Untrusted(f"function {obj.__qualname__} of {obj.__module__}")
         out.append(("function", obj.__module__, obj.__qualname__))
         _code(obj.__code__, out)
         for part in (obj.__defaults__, obj.__kwdefaults__):
             _fingerprint(part, out, True, seen)
         for cell in obj.__closure__ or ():
             _fingerprint(cell.cell_contents, out, True, seen)
+        if not _trusted_module(obj.__module__):
+            _user_globals(obj, out, seen)
+        return
+    if isinstance(obj, types.ModuleType):
+        if not _trusted_module(obj.__name__):
+            raise _Untrusted(f"module {obj.__name__}")
+        out.append(("module", obj.__name__))
         return
     if isinstance(obj, types.MethodType):
         _fingerprint(obj.__func__, out, const, seen)
@@ -229,7 +237,7 @@ def _fingerprint(obj, out: list, const: bool, seen: dict) -> None:
         out.append(("builtin", module, getattr(obj, "__qualname__", repr(obj))))
         return
     cls = type(obj)
-    if dataclasses.is_dataclass(obj) and _trusted_module(cls.__module__):
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         # eqx.Module and plain dataclasses: the class, then every field; a static field is baked into
         # the program, so arrays there count by value.
         _fingerprint(cls, out, const, seen)
@@ -246,6 +254,38 @@ def _fingerprint(obj, out: list, const: bool, seen: dict) -> None:
             _fingerprint(wrapped, out, True, seen)
         return
     raise _Untrusted(f"{cls.__module__}.{cls.__qualname__}")
+
+
+def _global_names(code: types.CodeType) -> set[str]:
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            names |= _global_names(const)
+    return names
+
+
+def _user_globals(fn: types.FunctionType, out: list, seen: dict) -> None:
+    # The source of stagejax and of its libraries is pinned by the key; a user's function is not, so the
+    # module globals it names count by value (a constant changed by a script's arguments changes the key).
+    for name in sorted(_global_names(fn.__code__)):
+        if name in fn.__globals__:
+            out.append(("global", name))
+            _fingerprint(fn.__globals__[name], out, True, seen)
+
+
+def _user_class(cls: type, out: list, seen: dict) -> None:
+    # A user's class (an eqx.Module of their dynamics, say): its bases, its methods' code and its class
+    # constants.
+    for base in cls.__bases__:
+        _fingerprint(base, out, True, seen)
+    for name, value in sorted(vars(cls).items()):
+        if isinstance(value, staticmethod | classmethod):
+            value = value.__func__
+        if isinstance(value, property):
+            value = (value.fget, value.fset)
+        if isinstance(value, types.FunctionType | tuple) or not name.startswith("_"):
+            out.append(("attribute", name))
+            _fingerprint(value, out, True, seen)
 
 
 def fingerprint(name: str, fn: Callable, args: tuple, options: dict | None) -> str | None:

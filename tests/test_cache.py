@@ -64,11 +64,43 @@ def test_key_sees_every_structural_change(nominal):
     assert len(set(keys.values())) == len(keys), keys
 
 
-def test_code_outside_stagejax_is_not_stored():
-    # A function of the user's (here: of this test module) may read globals the key cannot see: no key,
-    # so it is traced every time (its XLA executable still comes from JAX's cache).
-    assert _cache.fingerprint("f", lambda x: x + 1.0, (jnp.zeros(3),), None) is None
-    program = _cache.compile_program("user_function", lambda x: 2.0 * x, np.arange(3.0))
+SCALE = 2.0
+
+
+def _scaled(x):
+    return SCALE * x
+
+
+def test_user_code_counts_by_its_code_closures_and_globals():
+    global SCALE
+    x = (jnp.zeros(3),)
+    key = _cache.fingerprint("f", _scaled, x, None)
+    assert key is not None and key == _cache.fingerprint("f", _scaled, x, None)
+    SCALE = 3.0  # a module global the function names: a new program
+    try:
+        assert _cache.fingerprint("f", _scaled, x, None) != key
+    finally:
+        SCALE = 2.0
+
+    def times(c):
+        return lambda x: c * x
+
+    closures = {_cache.fingerprint("g", times(c), x, None) for c in (1.0, 2.0)}
+    assert len(closures) == 2
+    codes = {_cache.fingerprint("h", f, x, None) for f in (lambda x: x + 1.0, lambda x: x - 1.0)}
+    assert len(codes) == 2
+
+
+class _Opaque:
+    """An object the fingerprint knows nothing about (not a dataclass, not a function)."""
+
+    def __call__(self, x):
+        return 2.0 * x
+
+
+def test_unknown_objects_are_compiled_but_not_stored():
+    assert _cache.fingerprint("f", _Opaque(), (jnp.zeros(3),), None) is None
+    program = _cache.compile_program("opaque", _Opaque(), np.arange(3.0))
     assert program.source in ("compiled", "traced")
     np.testing.assert_array_equal(np.asarray(program(np.arange(3.0))), [0.0, 2.0, 4.0])
 
