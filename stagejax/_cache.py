@@ -66,7 +66,8 @@ _MEMORY_SIZE = 32
 # Stored programs kept on disk: the oldest (by last use) go beyond this many. Each source change of
 # stagejax or library upgrade makes new keys, so old entries would otherwise pile up.
 _STORED_PROGRAMS = 200
-# JAX's cache evicts its least recently used executables beyond this size.
+# JAX's cache is pruned to this size when stagejax turns it on (oldest executables first). JAX's own
+# size limit is not used: its eviction fails on entries written without one.
 _XLA_CACHE_BYTES = 2 * 1024**3
 
 _lock = threading.Lock()
@@ -122,7 +123,7 @@ def enable_cache() -> Path | None:
             # Every program is kept, however quick its compile: a stored program whose executable were
             # missing would be compiled again on every run, and loading beats even a short compile.
             jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-            jax.config.update("jax_compilation_cache_max_size", _XLA_CACHE_BYTES)
+            _prune(path / "xla", _XLA_CACHE_BYTES)
             from jax._src import compilation_cache
 
             # JAX decides once per process whether its cache is in use; a compile before this call
@@ -130,6 +131,22 @@ def enable_cache() -> Path | None:
             compilation_cache.reset_cache()
         _state["dir"] = path
         return path
+
+
+def _prune(folder: Path, max_bytes: int) -> None:
+    """Delete the least recently modified files of `folder` until it holds at most 3/4 of `max_bytes`."""
+    try:
+        files = [(f.stat().st_mtime, f.stat().st_size, f) for f in folder.iterdir() if f.is_file()]
+    except OSError:
+        return
+    total = sum(size for _, size, _ in files)
+    if total <= max_bytes:
+        return
+    for _, size, f in sorted(files, key=lambda item: item[0]):
+        if total <= 0.75 * max_bytes:
+            break
+        f.unlink(missing_ok=True)
+        total -= size
 
 
 # -- fingerprints ------------------------------------------------------------------------------------
