@@ -26,6 +26,7 @@ from ._solve import simulate as simulate  # noqa: E402
 from ._solve import solve as solve  # noqa: E402
 from .nlp import ESGRA as ESGRA  # noqa: E402
 from .nlp import NLP as NLP  # noqa: E402
+from .nlp import GradientFallback as GradientFallback  # noqa: E402
 from .nlp import History as History  # noqa: E402
 from .nlp import Multipliers as Multipliers  # noqa: E402
 from .nlp import Solution as Solution  # noqa: E402

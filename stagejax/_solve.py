@@ -17,6 +17,7 @@ import numpy as np
 from jax import Array
 
 from ._cache import compile_program, recorded_programs
+from ._checks import check_guess
 from .nlp import ESGRA, compiler_options, minimize
 from .problem import Boundary, Problem, simulate_phases
 from .problem._simulate import make_boundary
@@ -92,6 +93,8 @@ def solve(
         OCPSolution with the trajectory, the solver result and the compile and warm solve times.
 
     Raises:
+        ValueError: when the guess (given, or forward-simulated) holds NaN or inf; the message names the
+            phase and the unknowns.
         RuntimeError: when `throw` and the solver did not converge.
     """
     transcription = HermiteSimpson(segments=20) if transcription is None else transcription
@@ -103,6 +106,7 @@ def solve(
             z0 = tp.guess()
     else:
         z0 = np.asarray(guess, dtype=float)
+    check_guess(tp, z0)  # a non-finite guess: ValueError naming the phase, before compiling (_checks.py)
     program = compile_program("solve", _run, tp, z0, solver, compiler_options=compiler_options())
     programs.append((program.name, program.source, program.lower_s, program.compile_s))
     t = time.perf_counter()

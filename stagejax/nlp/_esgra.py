@@ -38,10 +38,27 @@ from ._gram import GramStructure, StructuredGram, augment, structured_gram
 from ._nlp import NLP
 from ._solution import History, Multipliers, Solution, Status
 
-__all__ = ["ESGRA", "minimize"]
+__all__ = ["ESGRA", "GradientFallback", "minimize"]
 
 # Halvings of the restoration step before a restoration iteration counts as having failed to decrease P.
 _MAX_BETA_HALVINGS = 30
+
+
+class GradientFallback(eqx.Module):
+    """The safeguard of a cycle along whose direction no trial step was accepted: before the solve stops,
+    the cycle is retried once from the same point along the projected gradient (the conjugate-gradient
+    restart), the quasi-Newton metric dropped, with a step estimate of its own.
+
+    The first trial step of the retry is the scale gamma = s^T y / y^T y of the newest curvature pair (the
+    initial inverse Hessian of the L-BFGS recursion, a Barzilai-Borwein step) or, without a usable pair,
+    the first-cycle rule (a first-order decrease of f of `ESGRA.first_step_fraction` |f|). The rule of the
+    other cycles, twice the last accepted step, is what fails here: a step accepted along the
+    quasi-Newton direction is in the metric's units, and a run of tiny steps along the gradient (each
+    capped by a variable close to its bound) has shrunk it far below what the gradient allows. Only when
+    the retry fails too does the solve stop, with `Status.step_failed` (restored, F not lower) or
+    `Status.step_restoration_failed` (no restoration succeeded); a cycle that does not fail never meets
+    the safeguard, so it changes no solve that converges without it.
+    """
 
 
 class ESGRA(eqx.Module):
@@ -52,8 +69,8 @@ class ESGRA(eqx.Module):
     presume a problem scaled to O(1) (non-dimensional units).
 
     Arguments:
-        eps_p: feasibility tolerance on P. Keep it tight (docs/solver.md, Tolerances: with 1e-14 the gradient phase exploits the
-            allowed violation and stalls; 1e-20 does not).
+        eps_p: feasibility tolerance on P. Keep it tight (docs/solver.md, Tolerances: with 1e-14 the
+            gradient phase exploits the allowed violation and stalls; 1e-20 does not).
         eps_q: optimality tolerance on Q.
         max_cycles: maximum number of gradient cycles.
         max_restorations: maximum number of trial steps per cycle; each failed trial (restoration failed, or
@@ -98,6 +115,9 @@ class ESGRA(eqx.Module):
             each other's way (nested loops run in lockstep, each as long as its slowest case) and defers
             every re-linearisation until each running case waits for one, so that one batched Jacobian
             serves them all; `stagejax.sweep` uses it. `verbose` printing is for unbatched solves.
+        fallback: what a cycle does when no trial step along its direction was accepted:
+            `GradientFallback()` (default) retries it once along the projected gradient; None stops the
+            solve at once.
 
     Raises:
         ValueError: for an unknown step rule or loop, or a non-positive tolerance or count.
@@ -120,6 +140,7 @@ class ESGRA(eqx.Module):
     verbose: bool = eqx.field(static=True, default=False)
     batch_axis: str | None = eqx.field(static=True, default=None)
     loop: Literal["nested", "flat"] = eqx.field(static=True, default="nested")
+    fallback: GradientFallback | None = eqx.field(static=True, default=GradientFallback())
 
     def __check_init__(self):
         if self.step_rule not in ("quadratic", "backtracking"):
@@ -143,6 +164,8 @@ class ESGRA(eqx.Module):
             raise ValueError(
                 f"ESGRA(batch_axis={self.batch_axis!r}) must be None or the name of a vmap axis (a string)."
             )
+        if self.fallback is not None and not isinstance(self.fallback, GradientFallback):
+            raise ValueError(f"ESGRA(fallback={self.fallback!r}): use GradientFallback() or None.")
         if not isinstance(self.quasi_newton, int) or self.quasi_newton < 0:
             raise ValueError(
                 f"ESGRA(quasi_newton={self.quasi_newton!r}) must be a non-negative integer (0: off)."
@@ -229,8 +252,8 @@ def _max_step(z, dz, lb, ub, free):
 def _move(z, dz, t, t_max, j, bound_j, lb, ub):
     """z + t dz with t <= t_max; at t = t_max the blocking variable lands exactly on its bound.
 
-    Scaling the whole step (rather than clipping components) keeps its direction (docs/solver.md: clipping one by
-    one blew up); the final clip only removes round-off.
+    Scaling the whole step (rather than clipping components) keeps its direction (docs/solver.md: clipping
+    one by one blew up); the final clip only removes round-off.
     """
     y = z + t * dz
     y = jnp.where((t >= t_max) & (jnp.arange(z.shape[0]) == j), bound_j, y)
@@ -356,6 +379,10 @@ class _Gradient(eqx.Module):
     pairs_y: Array  # (m, N) changes of the Lagrangian gradient
     count: Array  # pairs stored so far (those older than m are overwritten)
     newton: Array  # the direction is quasi-Newton scaled (first trial step alpha = 1)
+    # fallback: this cycle retries, along the projected gradient, a quasi-Newton direction that failed;
+    # its first trial step is fallback_step (the metric's own scale of the gradient, `_fallback`)
+    fallback: Array
+    fallback_step: Array
 
 
 def _empty_memory(opts: ESGRA, z):
@@ -464,8 +491,63 @@ def _gradient_phase(fn, opts: ESGRA, z, jac, factor0, lb, ub, previous: _Gradien
         )
         direction = jnp.where(restart, pg, candidate)
     slope = -jnp.dot(pg, direction)
+    no = jnp.asarray(False)
     return _Gradient(
-        jac, factor, free, lam, r, Q, released, direction, slope, z, grad, pairs_s, pairs_y, count, newton
+        jac,
+        factor,
+        free,
+        lam,
+        r,
+        Q,
+        released,
+        direction,
+        slope,
+        z,
+        grad,
+        pairs_s,
+        pairs_y,
+        count,
+        newton,
+        no,
+        jnp.zeros((), z.dtype),
+    )
+
+
+def _fallback(opts: ESGRA, gp: _Gradient) -> _Gradient:
+    """The gradient phase of a cycle that retries, from the same point, a direction (quasi-Newton,
+    conjugate or projected gradient) along which no step was accepted (`GradientFallback`): the
+    projected gradient, the metric dropped, and the first trial step gamma (or 0: the first-cycle rule,
+    `_step_size`)."""
+    pg = gp.residual * gp.free
+    if opts.quasi_newton > 0:
+        newest = (gp.count - 1) % opts.quasi_newton
+        s_new, y_new = gp.pairs_s[newest], gp.pairs_y[newest]
+        gamma = jnp.dot(s_new, y_new) / jnp.dot(y_new, y_new)
+        gamma = jnp.where((gp.count > 0) & jnp.isfinite(gamma) & (gamma > 0), gamma, 0.0)
+    else:
+        gamma = jnp.zeros_like(gp.Q)
+    return eqx.tree_at(
+        lambda q: (
+            q.direction,
+            q.slope,
+            q.newton,
+            q.count,
+            q.pairs_s,
+            q.pairs_y,
+            q.fallback,
+            q.fallback_step,
+        ),
+        gp,
+        (
+            pg,
+            -gp.Q,
+            jnp.asarray(False),
+            jnp.zeros_like(gp.count),
+            jnp.zeros_like(gp.pairs_s),
+            jnp.zeros_like(gp.pairs_y),
+            jnp.asarray(True),
+            gamma,
+        ),
     )
 
 
@@ -726,7 +808,10 @@ class _State(eqx.Module):
     cycle: Array
     restoration_steps: Array
     jacobian_evaluations: Array
+    fallbacks: Array
     # outcome
+    step: Array  # the last step tried (the accepted one, or the smallest of a failed cycle)
+    step_limit: Array  # the largest step that the bounds allowed along that cycle's direction
     done: Array
     status: Array
     history: History
@@ -795,6 +880,8 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
         pairs_y=pairs_y,
         count=count,
         newton=newton,
+        fallback=jnp.asarray(False),
+        fallback_step=zero,
     )
     nan = jnp.full((opts.max_cycles + 1,), jnp.nan, z.dtype)
     return _State(
@@ -808,6 +895,9 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
         cycle=jnp.asarray(0),
         restoration_steps=jnp.asarray(0),
         jacobian_evaluations=jnp.asarray(0),
+        fallbacks=jnp.asarray(0),
+        step=jnp.asarray(jnp.nan, z.dtype),
+        step_limit=jnp.asarray(jnp.nan, z.dtype),
         done=jnp.asarray(False),
         status=jnp.asarray(_code(Status.max_cycles), jnp.int32),
         history=History(nan, nan, nan, nan, nan),
@@ -815,7 +905,8 @@ def _init(fn, opts: ESGRA, x0, lb, ub) -> _State:
 
 
 def _step_size(opts: ESGRA, s: _State, lb, ub):
-    """First trial step size of the gradient phase and the move it defines (docs/solver.md, "Step size of the gradient phase")."""
+    """First trial step size of the gradient phase and the move it defines (docs/solver.md, "Step size of
+    the gradient phase")."""
     gp = s.gradient
     t_max, j, bound_j = _max_step(s.z, -gp.direction, lb, ub, gp.free)
 
@@ -826,6 +917,7 @@ def _step_size(opts: ESGRA, s: _State, lb, ub):
     first = opts.first_step_fraction * jnp.maximum(jnp.abs(s.f), jnp.finfo(s.z.dtype).eps) / decrease_rate
     alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
     alpha = jnp.where(gp.newton, 1.0, alpha)
+    alpha = jnp.where(gp.fallback, jnp.where(gp.fallback_step > 0, gp.fallback_step, first), alpha)
     alpha = jnp.minimum(alpha, t_max)
     # The first restoration is a cycle with a zero step.
     return jnp.where(s.initial, 0.0, alpha), t_max, move
@@ -847,6 +939,7 @@ class _Attempts(eqx.Module):
     alpha: Array  # the step size of the next trial
     accepted: Array
     restored: Array  # the last restoration succeeded
+    restored_any: Array  # some trial's restoration (probes aside) succeeded: its F did not decrease
     # where the last restoration ended, with its linearisation
     z: Array
     g: Array
@@ -886,8 +979,8 @@ def _cycle(opts: ESGRA, lb, ub, s: _State) -> _Cycle:
         max_steps=jnp.where(s.initial, opts.max_initial_restoration_steps, opts.max_restoration_steps),
         max_tries=jnp.where(s.initial, 1, opts.max_restorations),
         # Inside a cycle a restoration that does not halve P is crawling and the step is better halved
-        # (docs/solver.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so the
-        # first restoration only stalls when P falls by less than 10 %.
+        # (docs/solver.md); far from feasibility damped Gauss-Newton steps legitimately reduce P by less, so
+        # the first restoration only stalls when P falls by less than 10 %.
         stall_ratio=jnp.where(s.initial, 0.9, 0.5),
     )
 
@@ -896,7 +989,7 @@ def _first_attempt(s: _State, c: _Cycle) -> _Attempts:
     zero = jnp.asarray(0)
     no = jnp.asarray(False)
     gp = s.gradient
-    return _Attempts(zero, c.alpha0, no, no, s.z, s.g, s.P, gp.jac, gp.factor, zero, zero)
+    return _Attempts(zero, c.alpha0, no, no, no, s.z, s.g, s.P, gp.jac, gp.factor, zero, zero)
 
 
 def _more_attempts(a: _Attempts, c: _Cycle):
@@ -927,6 +1020,7 @@ def _attempt_end(fn, s: _State, c: _Cycle, a: _Attempts, rs: _Restoration) -> _A
         next_alpha,
         ok,
         rs.ok,
+        a.restored_any | (~probe & rs.ok),
         rs.z,
         rs.g,
         rs.P,
@@ -958,25 +1052,27 @@ def _cycle_end(fn, opts: ESGRA, lb, ub, s: _State, c: _Cycle, a: _Attempts, comp
         lambda: _gradient_phase(fn, opts, z, a.jac, a.factor, lb, ub, gp),
         lambda: gp,
     )
-    # A quasi-Newton direction along which no step was accepted is not yet a failure: the metric is
-    # dropped and the cycle is retried from the same point along the projected gradient itself.
-    retry = ~accepted & ~s.initial & gp.newton
-    pg = gp.residual * gp.free
-    plain = eqx.tree_at(
-        lambda q: (q.direction, q.slope, q.newton, q.count, q.pairs_s, q.pairs_y),
-        gp,
-        (pg, -gp.Q, jnp.asarray(False), jnp.zeros_like(gp.count), 0 * gp.pairs_s, 0 * gp.pairs_y),
-    )
-    kept = jax.tree.map(lambda p, q: jnp.where(retry, p, q), plain, gp)
+    # A direction along which no step was accepted is not yet a failure: the cycle is retried once from
+    # the same point along the projected gradient, with a step estimate of its own and the quasi-Newton
+    # metric dropped (`_fallback`); only when that fails too does the solve stop.
+    retry = ~accepted & ~s.initial & ~gp.fallback & (opts.fallback is not None)
+    kept = jax.tree.map(lambda p, q: jnp.where(retry, p, q), _fallback(opts, gp), gp)
     new_gp = jax.tree.map(lambda p, q: jnp.where(accepted, p, q), new_gp, kept)
 
     cycle = s.cycle + (accepted & ~s.initial).astype(s.cycle.dtype)
     finite = jnp.isfinite(f) & _finite_gradient(new_gp)
     converged = (P <= opts.eps_p) & (new_gp.Q <= opts.eps_q) & ~new_gp.released
+    # The first restoration evaluates the constraints at the guess first and never accepts a point
+    # whose P is not below that value, so a non-finite P where it failed is the guess's own.
+    guess_nonfinite = ~jnp.isfinite(a.P) | ~jnp.isfinite(s.f)
     failure = jnp.where(
         s.initial,
-        jnp.where(a.restored, _code(Status.nonfinite), _code(Status.restoration_failed)),
-        _code(Status.step_failed),
+        jnp.where(
+            a.restored,
+            _code(Status.nonfinite),
+            jnp.where(guess_nonfinite, _code(Status.nonfinite_guess), _code(Status.restoration_failed)),
+        ),
+        jnp.where(a.restored_any, _code(Status.step_failed), _code(Status.step_restoration_failed)),
     )
     status = jnp.where(
         ~accepted & ~retry,
@@ -1017,6 +1113,10 @@ def _cycle_end(fn, opts: ESGRA, lb, ub, s: _State, c: _Cycle, a: _Attempts, comp
         cycle=cycle,
         restoration_steps=s.restoration_steps + a.steps,
         jacobian_evaluations=s.jacobian_evaluations + a.jacobian_evaluations,
+        fallbacks=s.fallbacks + retry.astype(s.fallbacks.dtype),
+        # A rejected trial halved alpha for the next one: the last tried was twice the final value.
+        step=jnp.where(s.initial, jnp.nan, jnp.where(accepted, a.alpha, 2.0 * a.alpha)),
+        step_limit=jnp.where(s.initial, jnp.nan, c.t_max),
         done=done,
         status=status,
         history=history,
@@ -1152,7 +1252,7 @@ def _flat(fn, opts: ESGRA, lb, ub, s: _State) -> _State:
     return lane.s
 
 
-def _postprocess(fn, s: _State, lb, ub) -> Solution:
+def _postprocess(fn, opts: ESGRA, s: _State, lb, ub) -> Solution:
     n, me = fn.n, fn.me
     gp = s.gradient
     lo, hi = _at_bounds(s.z, lb, ub)
@@ -1181,6 +1281,11 @@ def _postprocess(fn, s: _State, lb, ub) -> Solution:
         history=s.history,
         restoration_steps=s.restoration_steps,
         jacobian_evaluations=s.jacobian_evaluations,
+        step=s.step,
+        step_limit=s.step_limit,
+        fallbacks=s.fallbacks,
+        eps_p=opts.eps_p,
+        eps_q=opts.eps_q,
     )
 
 
@@ -1196,7 +1301,7 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
         state = _flat(fn, solver, lb, ub, state)
     else:
         state = lax.while_loop(lambda s: ~s.done, lambda s: _step(fn, solver, lb, ub, s), state)
-    return _postprocess(fn, state, lb, ub)
+    return _postprocess(fn, solver, state, lb, ub)
 
 
 @functools.cache

@@ -22,13 +22,26 @@ class Status(eqx.Enumeration):
         "max_initial_restoration_steps)"
     )
     step_failed = (
-        "gradient step failed: no step along the descent direction decreased f after restoration "
-        "(max_restorations halvings); the point is feasible but Q > eps_Q, usually because eps_Q is below "
-        "the round-off of this problem's scaling"
+        "gradient step failed: no trial step along the descent direction (and, after a failed "
+        "quasi-Newton direction, along the projected gradient) lowered F = f + lambda^T c once restored "
+        "(max_restorations halvings); the point is feasible but Q > eps_Q. If Q is close to eps_Q this is "
+        "the round-off floor of the problem's scaling (raise eps_Q); if Q is far above it the problem is "
+        "probably badly scaled (give states, controls, constraints and objective magnitudes of order 1)"
     )
     nonfinite = (
         "non-finite value of f, of its gradient, of the constraints or of their Jacobian at a feasible "
         "point; check the model for overflow or division by zero there"
+    )
+    step_restoration_failed = (
+        "gradient step failed: the restoration after every trial step along the descent direction (and, "
+        "after a failed quasi-Newton direction, along the projected gradient) failed, down to the smallest "
+        "step (max_restorations halvings); the point is feasible but Q > eps_Q. The constraints are strongly "
+        "nonlinear along the step at this scaling (rescale the problem, or raise max_restoration_steps)"
+    )
+    nonfinite_guess = (
+        "non-finite guess: the constraints or the objective evaluate to NaN or inf at the guess (after "
+        "clipping it to the bounds), so no restoration can start; check the guess (e.g. a forward "
+        "simulation that overflows) and the problem data"
     )
 
 
@@ -87,6 +100,13 @@ class Solution(eqx.Module):
         history: `History` of P, Q, f and violation per cycle.
         restoration_steps: total number of restoration iterations (all trial steps included).
         jacobian_evaluations: total number of constraint-Jacobian evaluations.
+        step: the last gradient step size alpha tried in the final cycle (accepted or not; NaN when the
+            solve ended in the first restoration).
+        step_limit: the largest step size that the bounds allowed along that cycle's direction (a free
+            variable close to its bound caps every trial step there).
+        fallbacks: number of cycles in which no step along the quasi-Newton direction was accepted and
+            the cycle was retried along the projected gradient.
+        eps_p, eps_q: the solver's tolerances on P and Q (for `summary`).
     """
 
     x: Array
@@ -101,6 +121,32 @@ class Solution(eqx.Module):
     history: History
     restoration_steps: Array
     jacobian_evaluations: Array
+    step: Array
+    step_limit: Array
+    fallbacks: Array
+    eps_p: float = eqx.field(static=True, default=float("nan"))
+    eps_q: float = eqx.field(static=True, default=float("nan"))
+
+    @property
+    def summary(self) -> str | np.ndarray:
+        """The status message with the numbers behind it (P against eps_P, Q against eps_Q, the cycles,
+        the last step tried, the quasi-Newton fallbacks); an array of them for a batch; only outside jit."""
+        codes = np.asarray(self.status._value)
+        fields = (self.P, self.Q, self.iterations, self.step, self.step_limit, self.fallbacks)
+        numbers = [np.asarray(a) for a in fields]
+
+        def one(index):
+            P, Q, cycles, step, limit, fallbacks = (float(a[index]) for a in numbers)
+            return (
+                f"{Status._index_to_message[int(codes[index])]} [P = {P:.3g} (eps_P = {self.eps_p:.3g}), "
+                f"Q = {Q:.3g} (eps_Q = {self.eps_q:.3g}), {int(cycles)} cycles, last step tried "
+                f"alpha = {step:.3g} (bounds allow {limit:.3g}), {int(fallbacks)} fallbacks to the "
+                f"projected gradient]"
+            )
+
+        if codes.ndim == 0:
+            return one(())
+        return np.array([one(i) for i in np.ndindex(codes.shape)], dtype=object).reshape(codes.shape)
 
     @property
     def message(self) -> str | np.ndarray:

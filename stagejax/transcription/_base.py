@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .._checks import clipped_law_params
 from ..nlp._gram import GramStructure, gram_structure
 from ..problem._laws import Free
 from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess, phase_groups
@@ -396,6 +397,8 @@ class TranscribedProblem(eqx.Module):
         prob, lay = self.problem, self.layout
         nodes = [s + 1 for s in lay.segments]
         durations, law_params, p = guess_parameters(prob, nodes)
+        # Guessed law parameters are clipped to their bounds before the simulation (stagejax/_checks.py).
+        law_params = clipped_law_params(prob, law_params, nodes)
         taus = tuple(np.asarray(self.method.point_taus(s)) for s in lay.segments)
 
         def run(params):
@@ -407,6 +410,7 @@ class TranscribedProblem(eqx.Module):
             u_start = np.stack([np.asarray(h.u[0]) for h in hist])
             u_end = np.stack([np.asarray(h.u[-1]) for h in hist])
             law_params = fixed_point_guess(prob, law_params, lambda _, a=u_start, b=u_end: (a, b))
+            law_params = clipped_law_params(prob, law_params, nodes)
         hist = run(law_params)
         return self.encode(durations, p, law_params, [h.x for h in hist])
 
