@@ -424,3 +424,70 @@ def test_flat_batch_equals_single_solves():
 def test_bad_loop_option_is_refused():
     with pytest.raises(ValueError, match="loop"):
         ESGRA(loop="parallel")
+
+
+# ------------------------------------------------------------------ the fallback and the stop messages
+
+# One trial step per cycle (and halving only) leaves no room to adjust a poor step: on HS43 some cycles
+# reject their only trial, so without the fallback the solve stops there, and with it those cycles are
+# retried along the projected gradient.
+ONE_TRIAL = ESGRA(eps_q=1e-12, max_cycles=200, max_restorations=1, step_rule="backtracking")
+
+
+def test_fallback_retries_a_failed_cycle_along_the_gradient():
+    p = problem("HS43")
+    nlp, x0 = shared_nlp(p)
+    with_fallback = minimize(nlp, x0, ONE_TRIAL, throw=False)
+    without = minimize(nlp, x0, dataclasses.replace(ONE_TRIAL, fallback=None), throw=False)
+    assert int(with_fallback.fallbacks) >= 1
+    assert bool(with_fallback.success), with_fallback.summary
+    assert _close_to_optimum(float(with_fallback.objective), p.f_star)
+    # The same start without the safeguard stops at the first rejected cycle, feasible but not optimal.
+    assert not bool(without.success)
+    assert int(without.code) in (int(Status.step_failed._value), int(Status.step_restoration_failed._value))
+    assert int(without.fallbacks) == 0 and float(without.P) <= ONE_TRIAL.eps_p
+    assert float(without.Q) > ONE_TRIAL.eps_q
+
+
+def test_flat_loop_follows_the_nested_loop_through_fallbacks():
+    # The fallback lives in the pieces both loops share (_cycle_end, _step_size), so the flat loop must
+    # take the nested loop's cycles, fallbacks and restoration steps; round-off only, as above.
+    nlp, x0 = shared_nlp(problem("HS43"))
+    nested = minimize(nlp, x0, ONE_TRIAL, throw=False)
+    flat = minimize(nlp, x0, dataclasses.replace(ONE_TRIAL, loop="flat"), throw=False)
+    assert int(nested.fallbacks) >= 1
+    assert int(flat.code) == int(nested.code)
+    assert int(flat.iterations) == int(nested.iterations)
+    assert int(flat.fallbacks) == int(nested.fallbacks)
+    assert int(flat.restoration_steps) == int(nested.restoration_steps)
+    np.testing.assert_allclose(np.asarray(flat.x), np.asarray(nested.x), atol=1e-7)
+
+
+def test_step_failure_summary_gives_the_numbers():
+    nlp, x0 = shared_nlp(problem("HS43"))
+    sol = minimize(nlp, x0, dataclasses.replace(ONE_TRIAL, fallback=None), throw=False)
+    text = sol.summary
+    assert text.startswith(sol.message)
+    # The numbers behind the cause: Q against eps_Q (here far above it, so not the round-off floor).
+    assert f"Q = {float(sol.Q):.3g} (eps_Q = 1e-12)" in text
+    assert f"P = {float(sol.P):.3g} (eps_P = 1e-20)" in text
+    assert f"alpha = {float(sol.step):.3g}" in text and np.isfinite(float(sol.step))
+    assert "round-off" not in sol.message.split(";")[0]
+
+
+def test_nonfinite_constraints_at_the_guess_are_named():
+    # sqrt(x0) at x0 = -1 is NaN: no restoration can start, which used to read "restoration failed ...
+    # guess too far"; both loops say that the guess is not finite.
+    nlp = NLP(lambda x: jnp.sum(x**2), eq=lambda x: jnp.array([jnp.sqrt(x[0]) + x[1] - 1.0]))
+    for solver in (SOLVER, FLAT):
+        sol = minimize(nlp, jnp.array([-1.0, 0.5]), solver, throw=False)
+        assert sol.status == Status.nonfinite_guess, sol.message
+        assert int(sol.iterations) == 0
+    # A finite guess of the same problem solves: the status is about the guess, not the problem.
+    sol = minimize(nlp, jnp.array([0.5, 0.5]), SOLVER, throw=False)
+    assert bool(sol.success), sol.summary
+
+
+def test_fallback_option_is_checked():
+    with pytest.raises(ValueError, match="fallback"):
+        ESGRA(fallback="gradient")

@@ -1,0 +1,183 @@
+"""How far from the default guess the VLM-1 solves still converge: a perturbed-guess study (issue 21).
+
+For VLM-1 scenarios 1 and 2 and both transcriptions, the default guess is perturbed `--n` times: every
+control-law parameter, every free static parameter (k1, k2, kc) and every free phase duration of the
+guess is multiplied by its own random factor, uniform in [0.9, 1.1] (fixed seeds: case i uses
+numpy.random.default_rng(seed + i), the same factors for every scenario and transcription that have the
+same unknowns). Durations and parameters stay within their bounds (clipped). The perturbed guess is then
+built as the default one is (`TranscribedProblem.guess`: fixed-point passes that make the controls
+continuous, then a forward simulation) and solved with `vlm1_solver()` by the one compiled solve of
+each case. Reported per case: how many converged, the payload of each (and its spread about the
+unperturbed optimum) and the cycles; every run that does not converge is listed with its status summary.
+
+Run:  python benchmarks/robustness.py --n 20 --segments 20 [--scenarios 1 2]
+      [--transcriptions collocation shooting] [--seed 0] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def perturbed_guess(tp, rng, spread: float = 0.1, passes: int = 6):
+    """A forward-simulated guess from the default guess's values, each scaled by a factor in
+    [1 - spread, 1 + spread].
+
+    Arguments:
+        tp: the TranscribedProblem.
+        rng: a numpy Generator.
+        spread: half-width of the factors' interval.
+        passes: fixed-point passes for control continuity (as `TranscribedProblem.guess`).
+
+    Returns:
+        The decision vector of the perturbed guess.
+    """
+    from stagejax._checks import clipped_law_params
+    from stagejax.problem._problem import fixed_point_guess
+    from stagejax.problem._simulate import guess_parameters, simulate_phases
+
+    prob, lay = tp.problem, tp.layout
+
+    def factor(shape=()):
+        return rng.uniform(1.0 - spread, 1.0 + spread, size=shape)
+
+    nodes = [s + 1 for s in lay.segments]
+    durations, law_params, p = guess_parameters(prob, nodes)
+    durations = np.array(durations, dtype=float)
+    for i in lay.free_durations:
+        lo, hi = prob.phases[i].duration_bounds
+        durations[i] = np.clip(durations[i] * factor(), lo, hi)
+    p = dict(p)
+    for par in prob.parameters:
+        if par.free:
+            p[par.name] = np.clip(float(p[par.name]) * factor(), par.lower, par.upper)
+    law_params = [[np.asarray(a, dtype=float) * factor(np.shape(a)) for a in per] for per in law_params]
+    law_params = clipped_law_params(prob, law_params, nodes)
+    taus = tuple(np.asarray(tp.method.point_taus(s)) for s in lay.segments)
+
+    def run(params):
+        hist, _ = simulate_phases(prob, durations, params, p, prob.x0, taus, mesh_points=lay.points)
+        return hist
+
+    for _ in range(passes):
+        hist = run(law_params)
+        u_start = np.stack([np.asarray(h.u[0]) for h in hist])
+        u_end = np.stack([np.asarray(h.u[-1]) for h in hist])
+        law_params = fixed_point_guess(prob, law_params, lambda _, a=u_start, b=u_end: (a, b))
+        law_params = clipped_law_params(prob, law_params, nodes)
+    hist = run(law_params)
+    return np.asarray(tp.encode(durations, p, law_params, [h.x for h in hist]))
+
+
+def study(scenario: str, transcription: str, n: int, segments: int, seed: int) -> dict:
+    """The unperturbed solve and n perturbed ones of one VLM-1 case.
+
+    Returns:
+        dict with the reference payload and cycles and, per run, payload, cycles, status and summary.
+    """
+    import stagejax as sj
+    from stagejax.scenarios.vehicle_data import load_vehicle_data
+    from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_solver, vlm1_transcription
+
+    problem = vlm1_problem(scenario)
+    transcription_ = vlm1_transcription(transcription, segments)
+    solver = vlm1_solver()
+    mc_ref = float(load_vehicle_data().vehicle.mc_ref)  # payload = kc mc_ref (paper Eq. 17)
+    tp = sj.transcribe(problem, transcription_)
+
+    def payload(sol):
+        return float(sol.trajectory.p["kc"]) * mc_ref
+
+    t = time.perf_counter()
+    ref = sj.solve(problem, transcription_, solver)
+    out = {
+        "scenario": scenario,
+        "transcription": transcription,
+        "segments": segments,
+        "reference": {"payload_kg": payload(ref), "cycles": ref.cycles, "converged": ref.success},
+        "compile_s": ref.compile_s,
+        "runs": [],
+    }
+    print(
+        f"scenario {scenario} {transcription}: unperturbed payload {payload(ref):.6f} kg in {ref.cycles} "
+        f"cycles ({ref.result.message[:9]}), compile {ref.compile_s:.1f} s",
+        flush=True,
+    )
+    for i in range(n):
+        rng = np.random.default_rng(seed + i)
+        z0 = perturbed_guess(tp, rng)
+        sol = sj.solve(problem, transcription_, solver, guess=z0)
+        run = {
+            "seed": seed + i,
+            "converged": sol.success,
+            "payload_kg": payload(sol),
+            "cycles": sol.cycles,
+            "fallbacks": int(sol.result.fallbacks),
+            "summary": str(sol.result.summary),
+        }
+        out["runs"].append(run)
+        print(
+            f"  seed {seed + i}: {'converged' if sol.success else 'NOT converged'}, payload "
+            f"{run['payload_kg']:.6f} kg, {run['cycles']} cycles, {run['fallbacks']} fallbacks",
+            flush=True,
+        )
+    out["wall_s"] = time.perf_counter() - t
+    return out
+
+
+def table(results: list[dict], tolerance: float) -> str:
+    """A markdown table: converged runs, runs within `tolerance` kg of the unperturbed payload, payload
+    spread and cycles."""
+    lines = [
+        "| scenario | transcription | segments | unperturbed payload [kg] (cycles) | converged | "
+        f"within {tolerance} kg | payload min / max [kg] | cycles min / median / max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        runs = r["runs"]
+        ok = [x for x in runs if x["converged"]]
+        ref = r["reference"]["payload_kg"]
+        close = [x for x in ok if abs(x["payload_kg"] - ref) <= tolerance]
+        pay = [x["payload_kg"] for x in ok]
+        cyc = [x["cycles"] for x in ok]
+        spread = f"{min(pay):.4f} / {max(pay):.4f}" if pay else "-"
+        cycles = f"{min(cyc)} / {int(np.median(cyc))} / {max(cyc)}" if cyc else "-"
+        lines.append(
+            f"| {r['scenario']} | {r['transcription']} | {r['segments']} | {ref:.4f} "
+            f"({r['reference']['cycles']}) | {len(ok)}/{len(runs)} | {len(close)}/{len(runs)} | {spread} | "
+            f"{cycles} |"
+        )
+    failed = [(r, x) for r in results for x in r["runs"] if not x["converged"]]
+    for r, x in failed:
+        lines.append(f"\nscenario {r['scenario']} {r['transcription']} seed {x['seed']}: {x['summary']}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=20, help="perturbed guesses per case (default 20)")
+    parser.add_argument("--segments", type=int, default=20, help="segments per phase (default 20)")
+    parser.add_argument("--scenarios", nargs="+", default=["1", "2"])
+    parser.add_argument("--transcriptions", nargs="+", default=["collocation", "shooting"])
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first perturbation (default 0)")
+    parser.add_argument("--tolerance", type=float, default=0.01, help="payload tolerance [kg] (0.01)")
+    parser.add_argument("--json", default=None, help="write the results to this JSON file")
+    args = parser.parse_args(argv)
+    results = []
+    for scenario in args.scenarios:
+        for transcription in args.transcriptions:
+            results.append(study(scenario, transcription, args.n, args.segments, args.seed))
+    print()
+    print(table(results, args.tolerance))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,83 @@
+"""Checks of a guess before and during a solve (stagejax/_checks.py, Status.nonfinite_guess).
+
+References: a guess is non-finite where its forward simulation meets a NaN in the data, which the test
+plants in one phase of a two-phase brachistochrone (so the message must name that phase and no other);
+a clipped full-thrust guess of the Goddard rocket burns propellant at the constant rate T_MAX / c, so its
+mass is the straight line m0 - T_MAX t / c (Tsiolkovsky's mass flow, independent of the integrator).
+"""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers.brachistochrone import Brachistochrone, G
+from helpers.goddard import M0, T_MAX, C, goddard_problem
+
+import stagejax as sj
+from stagejax._checks import check_guess, nonfinite_parts
+from stagejax.problem import Free, Phase, Problem
+
+
+def _two_phase(g_lower: float) -> Problem:
+    """The brachistochrone split in two phases at half the guessed time; the lower one's gravity given."""
+
+    def phase(name, g):
+        law = (Free(guess=math.radians(45.0), lower=0.0, upper=math.pi),)
+        return Phase(name, Brachistochrone(g=g), law, duration=1.0, duration_bounds=(0.1, 5.0))
+
+    return Problem(
+        (phase("upper", G), phase("lower", g_lower)),
+        ("x", "y", "v"),
+        ("theta",),
+        x0=jnp.array([0.0, 10.0, 0.0]),
+        objective=lambda b: b.t_end[-1],
+        equality=lambda b: jnp.concatenate(
+            [b.x_start[0] - jnp.array([0.0, 10.0, 0.0]), b.x_end[-1, :2] - jnp.array([10.0, 5.0])]
+        ),
+        state_scale=jnp.array([10.0, 10.0, 10.0]),
+    )
+
+
+def test_nonfinite_forward_simulation_is_named_before_compiling():
+    tp = sj.transcribe(_two_phase(float("nan")), sj.HermiteSimpson(segments=4))
+    z0 = np.asarray(tp.guess())
+    with pytest.raises(ValueError, match="the guess is not finite") as info:
+        check_guess(tp, z0)
+    text = str(info.value)
+    assert "the states of phase 'lower'" in text and "NaN" in text
+    # The upper phase integrates with the true g: its states are fine, and the message says nothing of it.
+    assert "phase 'upper'" not in text
+    # The lower phase starts from the upper one's (finite) end, so its first non-finite point is later.
+    assert "from point 1 of 9" in text
+    # solve raises the same error before it compiles anything for the solver.
+    with pytest.raises(ValueError, match="the states of phase 'lower'"):
+        sj.solve(_two_phase(float("nan")), sj.HermiteSimpson(segments=4))
+
+
+def test_nonfinite_data_at_a_finite_guess():
+    good = sj.transcribe(_two_phase(G), sj.HermiteSimpson(segments=4))
+    z0 = np.asarray(good.guess())
+    check_guess(good, z0, evaluate=True)  # finite guess, finite data: no error
+    bad = sj.transcribe(_two_phase(float("nan")), sj.HermiteSimpson(segments=4))
+    check_guess(bad, z0)  # z0 itself is finite
+    parts = nonfinite_parts(bad, z0)
+    assert len(parts) == 1 and parts[0].startswith("the defects of phase 'lower'"), parts
+    with pytest.raises(ValueError, match="the defects of phase 'lower'"):
+        check_guess(bad, z0, evaluate=True)
+    # The solver itself cannot start a restoration there, and says why.
+    sol = sj.solve(_two_phase(float("nan")), sj.HermiteSimpson(segments=4), guess=z0)
+    assert sol.status == sj.Status.nonfinite_guess, sol.result.summary
+    assert sol.cycles == 0
+
+
+def test_free_control_guess_is_clipped_before_the_forward_simulation():
+    duration = 10.0
+    tp = sj.transcribe(goddard_problem(2.0 * T_MAX, duration), sj.HermiteSimpson(segments=10))
+    traj = tp.unpack(tp.guess())
+    thrust = np.asarray(traj.phases[0].u[:, 0])
+    np.testing.assert_array_equal(thrust, np.full_like(thrust, T_MAX))
+    # Simulated at the clipped thrust, not at twice it (which would leave m0 - 2 T_MAX t / c); the mass is
+    # linear in t, which Dopri8 at rtol 1e-9 integrates to round-off, hence 1e-9.
+    t = np.asarray(traj.phases[0].t)
+    np.testing.assert_allclose(np.asarray(traj.phases[0].x[:, 2]), M0 - T_MAX * t / C, rtol=1e-9)
