@@ -1,7 +1,7 @@
 """Checks of a guess before and during a solve (stagejax/_checks.py, Status.nonfinite_guess).
 
-References: a guess is non-finite where its forward simulation meets a NaN in the data, which the test
-plants in one phase of a two-phase brachistochrone (so the message must name that phase and no other);
+References: NaN planted in one phase of a two-phase brachistochrone, in the guess or in the data (so the
+message must name that phase and no other);
 a clipped full-thrust guess of the Goddard rocket burns propellant at the constant rate T_MAX / c, so its
 mass is the straight line m0 - T_MAX t / c (Tsiolkovsky's mass flow, independent of the integrator).
 """
@@ -39,20 +39,29 @@ def _two_phase(g_lower: float) -> Problem:
     )
 
 
-def test_nonfinite_forward_simulation_is_named_before_compiling():
-    tp = sj.transcribe(_two_phase(float("nan")), sj.HermiteSimpson(segments=4))
+def test_nonfinite_guess_is_named_before_compiling():
+    # A guess as a forward simulation that overflowed in the lower phase leaves it: NaN from point 3 on.
+    # (The test plants it: a forward simulation through NaN data is slow, each integration step being
+    # rejected until diffrax's step limit.)
+    tp = sj.transcribe(_two_phase(G), sj.HermiteSimpson(segments=4))
     z0 = np.asarray(tp.guess())
+    start, size = tp.layout.states[1]
+    broken = z0.copy()
+    broken[start + 3 * 3 + 1 : start + size] = np.nan
     with pytest.raises(ValueError, match="the guess is not finite") as info:
-        check_guess(tp, z0)
+        check_guess(tp, broken)
     text = str(info.value)
-    assert "the states of phase 'lower'" in text and "NaN" in text
-    # The upper phase integrates with the true g: its states are fine, and the message says nothing of it.
+    assert "the states of phase 'lower' (NaN)" in text
+    # Hermite-Simpson keeps the segment ends as state points (5 for 4 segments): point 3 is at tau = 3 / 4.
+    assert "from point 3 of 5, tau = 0.75 of the phase, in y, v" in text
     assert "phase 'upper'" not in text
-    # The lower phase starts from the upper one's (finite) end, so its first non-finite point is later.
-    assert "from point 1 of 9" in text
+    # A non-finite duration is named as such.
+    broken[tp.layout.durations[0]] = np.inf
+    with pytest.raises(ValueError, match="the duration of phase 'upper' \\(inf\\)"):
+        check_guess(tp, broken)
     # solve raises the same error before it compiles anything for the solver.
     with pytest.raises(ValueError, match="the states of phase 'lower'"):
-        sj.solve(_two_phase(float("nan")), sj.HermiteSimpson(segments=4))
+        sj.solve(_two_phase(G), sj.HermiteSimpson(segments=4), guess=broken)
 
 
 def test_nonfinite_data_at_a_finite_guess():
