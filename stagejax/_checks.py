@@ -8,6 +8,9 @@ reaches zero within the guessed duration) and writes NaN or inf into the states 
 group of unknowns; with `evaluate=True` it also evaluates the objective and the constraints at the guess
 in one jitted call and names the phase whose defects, or the boundary rows, are not finite.
 
+`check_data` looks for NaN in the problem's numbers (vehicle data, scales, guesses): a forward simulation
+through NaN data does not fail fast, since the integrator rejects every step until its step limit.
+
 `clipped_law_params` moves guessed control-law parameters into their bounds before the forward
 simulation, so that the simulated states belong to the controls the solver starts from (the solver clips
 its start to the bounds as well).
@@ -20,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["check_guess", "clipped_law_params", "nonfinite_parts"]
+__all__ = ["check_data", "check_guess", "clipped_law_params", "nonfinite_parts"]
 
 
 def clipped_law_params(problem, law_params, nodes) -> list[list[np.ndarray]]:
@@ -42,6 +45,29 @@ def clipped_law_params(problem, law_params, nodes) -> list[list[np.ndarray]]:
             clipped.append(np.clip(np.asarray(a, dtype=float), lo, hi) if np.size(a) else np.asarray(a))
         out.append(clipped)
     return out
+
+
+def check_data(problem) -> None:
+    """Raise a ValueError naming the field when a number of the problem is NaN.
+
+    Infinite values are allowed (they are how bounds say "none").
+
+    Arguments:
+        problem: the Problem (any PyTree).
+
+    Raises:
+        ValueError: when an array or float leaf holds NaN, with its path in the problem.
+    """
+    leaves, _ = jax.tree_util.tree_flatten_with_path(problem)
+    bad = []
+    for path, leaf in leaves:
+        if isinstance(leaf, jax.core.Tracer) or not isinstance(leaf, float | np.ndarray | jax.Array):
+            continue
+        values = np.asarray(leaf)
+        if np.issubdtype(values.dtype, np.floating) and np.any(np.isnan(values)):
+            bad.append(f"problem{jax.tree_util.keystr(path)}")
+    if bad:
+        raise ValueError(f"the problem's data holds NaN at {', '.join(bad)}; give finite values there.")
 
 
 def _groups(tp) -> list[tuple[str, slice]]:

@@ -17,7 +17,7 @@ import numpy as np
 from jax import Array
 
 from ._cache import compile_program, recorded_programs
-from ._checks import check_guess
+from ._checks import check_data, check_guess
 from .nlp import ESGRA, compiler_options, minimize
 from .problem import Boundary, Problem, simulate_phases
 from .problem._simulate import make_boundary
@@ -93,12 +93,13 @@ def solve(
         OCPSolution with the trajectory, the solver result and the compile and warm solve times.
 
     Raises:
-        ValueError: when the guess (given, or forward-simulated) holds NaN or inf; the message names the
-            phase and the unknowns.
+        ValueError: when the problem's data holds NaN, or the guess (given, or forward-simulated) NaN or
+            inf; the message names the field, or the phase and the unknowns.
         RuntimeError: when `throw` and the solver did not converge.
     """
     transcription = HermiteSimpson(segments=20) if transcription is None else transcription
     solver = ESGRA() if solver is None else solver
+    check_data(problem)  # NaN in the data: ValueError naming the field, before any simulation (_checks.py)
     tp = transcribe(problem, transcription)
     programs = []
     if guess is None:

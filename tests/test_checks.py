@@ -15,7 +15,7 @@ from helpers.brachistochrone import Brachistochrone, G
 from helpers.goddard import M0, T_MAX, C, goddard_problem
 
 import stagejax as sj
-from stagejax._checks import check_guess, nonfinite_parts
+from stagejax._checks import check_data, check_guess, nonfinite_parts
 from stagejax.problem import Free, Phase, Problem
 
 
@@ -74,10 +74,11 @@ def test_nonfinite_data_at_a_finite_guess():
     assert len(parts) == 1 and parts[0].startswith("the defects of phase 'lower'"), parts
     with pytest.raises(ValueError, match="the defects of phase 'lower'"):
         check_guess(bad, z0, evaluate=True)
-    # The solver itself cannot start a restoration there, and says why.
-    sol = sj.solve(_two_phase(float("nan")), sj.HermiteSimpson(segments=4), guess=z0)
-    assert sol.status == sj.Status.nonfinite_guess, sol.result.summary
-    assert sol.cycles == 0
+    # The solver itself cannot start a restoration there, and says why (solve refuses NaN data before it
+    # gets there, see below; the NLP of a data value that overflows only at run time reaches it).
+    sol = sj.minimize(bad.nlp, z0, sj.ESGRA(), throw=False)
+    assert sol.status == sj.Status.nonfinite_guess, sol.summary
+    assert int(sol.iterations) == 0
 
 
 def test_free_control_guess_is_clipped_before_the_forward_simulation():
@@ -90,3 +91,12 @@ def test_free_control_guess_is_clipped_before_the_forward_simulation():
     # linear in t, which Dopri8 at rtol 1e-9 integrates to round-off, hence 1e-9.
     t = np.asarray(traj.phases[0].t)
     np.testing.assert_allclose(np.asarray(traj.phases[0].x[:, 2]), M0 - T_MAX * t / C, rtol=1e-9)
+
+
+def test_nan_data_is_named_before_the_forward_simulation():
+    check_data(_two_phase(G))  # finite data (and infinite bounds): no error
+    with pytest.raises(ValueError, match=r"problem\.phases\[1\]\.dynamics\.g"):
+        check_data(_two_phase(float("nan")))
+    # solve checks the data before it simulates the guess (which would crawl through NaN to the step limit).
+    with pytest.raises(ValueError, match="the problem's data holds NaN"):
+        sj.solve(_two_phase(float("nan")), sj.HermiteSimpson(segments=4))
