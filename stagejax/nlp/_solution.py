@@ -22,8 +22,8 @@ class Status(eqx.Enumeration):
         "max_initial_restoration_steps)"
     )
     step_failed = (
-        "gradient step failed: no trial step along the descent direction (and, after a failed "
-        "quasi-Newton direction, along the projected gradient) lowered F = f + lambda^T c once restored "
+        "gradient step failed: no trial step along the descent direction, nor along the projected "
+        "gradient in the cycle's retry (GradientFallback), lowered F = f + lambda^T c once restored "
         "(max_restorations halvings); the point is feasible but Q > eps_Q. If Q is close to eps_Q this is "
         "the round-off floor of the problem's scaling (raise eps_Q); if Q is far above it the problem is "
         "probably badly scaled (give states, controls, constraints and objective magnitudes of order 1)"
@@ -33,8 +33,8 @@ class Status(eqx.Enumeration):
         "point; check the model for overflow or division by zero there"
     )
     step_restoration_failed = (
-        "gradient step failed: the restoration after every trial step along the descent direction (and, "
-        "after a failed quasi-Newton direction, along the projected gradient) failed, down to the smallest "
+        "gradient step failed: the restoration after every trial step along the descent direction, and "
+        "along the projected gradient in the cycle's retry (GradientFallback), failed, down to the smallest "
         "step (max_restorations halvings); the point is feasible but Q > eps_Q. The constraints are strongly "
         "nonlinear along the step at this scaling (rescale the problem, or raise max_restoration_steps)"
     )
