@@ -18,6 +18,7 @@ import numpy as np
 from jax import Array
 
 from ._cache import compile_program, program_records, recorded_programs
+from ._checks import check_data, check_guess
 from ._differentiate import solve_transcribed
 from .nlp import ESGRA, compiler_options
 from .problem import Boundary, Problem, simulate_phases
@@ -98,10 +99,13 @@ def solve(
         OCPSolution with the trajectory, the solver result and the compile and warm solve times.
 
     Raises:
+        ValueError: when the problem's data holds NaN, or the guess (given, or forward-simulated) NaN or
+            inf; the message names the field, or the phase and the unknowns.
         RuntimeError: when `throw` and the solver did not converge.
     """
     transcription = HermiteSimpson(segments=20) if transcription is None else transcription
     solver = ESGRA() if solver is None else solver
+    check_data(problem)  # NaN in the data: ValueError naming the field, before any simulation (_checks.py)
     tp = transcribe(problem, transcription)
     programs = []
     # The solve's program depends on the guess's shape only: it is got (traced and compiled, or loaded)
@@ -113,6 +117,7 @@ def solve(
         pending = pool.submit(compile_program, "solve", _run, tp, stand_in, solver, compiler_options=options)
         with recorded_programs(programs):
             z0 = tp.guess() if guess is None else np.asarray(guess, dtype=float)
+        check_guess(tp, z0)  # a non-finite guess: ValueError naming the phase, before compiling (_checks.py)
         program = pending.result()
     programs.append((program.name, program.source, program.lower_s, program.compile_s))
     if z0.shape != stand_in.shape:
