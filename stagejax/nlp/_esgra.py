@@ -28,7 +28,6 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 from jax import lax
 from jaxtyping import Array
@@ -36,6 +35,7 @@ from jaxtyping import Array
 from ._adjoint import ImplicitAdjoint
 from ._compile import compiler_options
 from ._gram import GramStructure, StructuredGram, augment, structured_gram
+from ._linalg import cho_solve, cholesky
 from ._nlp import NLP
 from ._solution import History, Multipliers, Solution, Status
 
@@ -280,7 +280,7 @@ class _DenseGram(eqx.Module):
     chol: Array
 
     def solve(self, b):
-        return jsl.cho_solve((self.chol, True), b)
+        return cho_solve(self.chol, b)
 
 
 class _Factor(eqx.Module):
@@ -348,7 +348,7 @@ def _factorize(jac, free, ridge, structure: GramStructure | None = None):
         eye = jnp.eye(m, dtype=dtype)
 
         def factor(r):
-            return _DenseGram(jnp.linalg.cholesky(scaled + r * eye))
+            return _DenseGram(cholesky(scaled + r * eye))
 
         def finite(f):
             return jnp.all(jnp.isfinite(f.chol))

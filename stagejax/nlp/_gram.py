@@ -29,10 +29,11 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 from jax import lax
 from jaxtyping import Array
+
+from ._linalg import cho_solve, cholesky, solve_lower
 
 __all__ = ["GramStructure", "gram_structure"]
 
@@ -153,8 +154,8 @@ def _btd_cholesky(D, E):
     def step(prev_inv, blocks):
         Dk, Ek = blocks
         Ls = Ek @ prev_inv.T  # E_k L_{k-1}^{-T}
-        Lk = jnp.linalg.cholesky(Dk - Ls @ Ls.T)
-        Lk_inv = jsl.solve_triangular(Lk, eye, lower=True)
+        Lk = cholesky(Dk - Ls @ Ls.T)
+        Lk_inv = solve_lower(Lk, eye)
         return Lk_inv, (Lk_inv, Ls)
 
     _, (Li, Ls) = lax.scan(step, eye, (D, E))
@@ -188,7 +189,7 @@ def _m11_solve(Li, Ls, g1, w, c_chol, v):
     x = _btd_solve(Li, Ls, v.reshape(nb, b, -1)).reshape(nb * b, -1)
     if g1.shape[1] == 0:
         return x
-    return x - w @ jsl.cho_solve((c_chol, True), g1.T @ x)
+    return x - w @ cho_solve(c_chol, g1.T @ x)
 
 
 class StructuredGram(eqx.Module):
@@ -216,7 +217,7 @@ class StructuredGram(eqx.Module):
         )
         y = jnp.zeros_like(r)
         if self.border_rows.shape[0]:
-            y2 = jsl.cho_solve((self.s_chol, True), r[self.border_rows] - self.m12.T @ t)
+            y2 = cho_solve(self.s_chol, r[self.border_rows] - self.m12.T @ t)
             t = t - self.x12 @ y2
             y = y.at[self.border_rows].set(y2)
         y = y.at[flat].set(t, mode="drop")
@@ -252,7 +253,7 @@ def structured_gram(a, structure: GramStructure, ridge) -> StructuredGram:
     Li, Ls = _btd_cholesky(D, E)
     k = cols.shape[0]
     w = _btd_solve(Li, Ls, g1.reshape(nb, b, k)).reshape(nb * b, k)
-    c_chol = jnp.linalg.cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
+    c_chol = cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
     border = structure.border_rows
     r2 = border.shape[0]
     a2 = a[border]
@@ -261,7 +262,7 @@ def structured_gram(a, structure: GramStructure, ridge) -> StructuredGram:
     m12 = take(flat[:, None], shared[None, :]) @ a2[:, shared].T
     x12 = _m11_solve(Li, Ls, g1, w, c_chol, m12)
     schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - m12.T @ x12
-    s_chol = jnp.linalg.cholesky(0.5 * (schur + schur.T))
+    s_chol = cholesky(0.5 * (schur + schur.T))
     return StructuredGram(rows, border, Li, Ls, g1, w, c_chol, m12, x12, s_chol)
 
 

@@ -23,7 +23,6 @@ from ..nlp import ESGRA, Multipliers, minimize
 from ..physics import orbit_of
 from ._sensitivity import payload_gradient
 from ._values import VehicleValues, find_vehicle, find_vehicle_data, set_vehicle_values
-from ._workarounds import sequential_batched_cholesky
 
 
 class CaseResult(eqx.Module):
@@ -147,11 +146,6 @@ def _batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
         out = lax.map(lambda g: vmapped(tp, g[0], g[1], solver), groups)
         return jax.tree.map(lambda a: a.reshape(size, *a.shape[2:]), out)
 
-    if jax.default_backend() == "cpu":
-        # jaxlib 0.10.2 can deadlock on batched CPU Choleskys (see _workarounds); GPUs keep cuSOLVER's
-        # batched factorisation.
-        with sequential_batched_cholesky():
-            return batched(values, z0)
     return batched(values, z0)
 
 
