@@ -19,6 +19,7 @@ import numpy as np
 from jax import Array
 
 from ._laws import AbstractControlLaw, GravityTurn
+from ._path import validate_path
 
 
 class Parameter(eqx.Module):
@@ -40,6 +41,17 @@ class Parameter(eqx.Module):
     scale: float = 1.0
 
 
+def _optional_bounds(bounds):
+    # Static (hashable) tuples of floats: bounds are structure, read when the NLP is built.
+    if bounds is None:
+        return None
+    lower, upper = bounds
+    return (
+        tuple(float(v) for v in np.ravel(np.asarray(lower, dtype=float))),
+        tuple(float(v) for v in np.ravel(np.asarray(upper, dtype=float))),
+    )
+
+
 class Phase(eqx.Module):
     """One phase of the trajectory.
 
@@ -49,6 +61,17 @@ class Phase(eqx.Module):
         controls: one control law per control channel.
         duration: the duration [s] if fixed, else its initial guess.
         duration_bounds: `(lower, upper)` to make the duration a decision variable; None keeps it fixed.
+        path_eq: `g(t, x, u, p) -> (k,)` residuals that must vanish at every collocation point (Hermite-
+            Simpson: nodes and midpoints) or shooting node of the phase (non-dimensional: not rescaled);
+            None for none.
+        path_ineq: `h(t, x, u, p) -> (k,)` residuals that must be <= 0 at those points (non-dimensional);
+            None for none.
+        state_bounds: `(lower, upper)`, each (n,) in physical units (+-inf where unbounded): bounds on
+            every state point of the phase (plain bounds of the NLP's variables); None for none.
+        control_bounds: `(lower, upper)`, each (m,): bounds on the controls, as bounds of the node values
+            of `Free` laws and as path inequalities of the other laws; None for none.
+        link: `link(x_end, p) -> (n,)`, this phase's initial state from the previous phase's final state
+            (a mass drop at staging, a jettison); None for continuity. Not allowed on the first phase.
     """
 
     name: str = eqx.field(static=True)
@@ -56,6 +79,15 @@ class Phase(eqx.Module):
     controls: tuple[AbstractControlLaw, ...]
     duration: Array = eqx.field(converter=lambda v: jnp.asarray(v, dtype=float))
     duration_bounds: tuple[float, float] | None = eqx.field(static=True, default=None)
+    path_eq: Callable | None = None
+    path_ineq: Callable | None = None
+    state_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = eqx.field(
+        static=True, default=None, converter=_optional_bounds
+    )
+    control_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = eqx.field(
+        static=True, default=None, converter=_optional_bounds
+    )
+    link: Callable | None = None
 
     @property
     def free_duration(self) -> bool:
@@ -84,7 +116,7 @@ class Problem(eqx.Module):
         phases: the phases in flight order.
         state_names: names of the n states.
         control_names: names of the m control channels.
-        x0: the initial state (physical units), used by the forward-simulated guess.
+        x0: the initial state (physical units), the start of the forward-simulated guess.
         objective: `objective(b: Boundary) -> scalar` to minimise.
         equality: `equality(b) -> (k,)` residuals that must vanish (non-dimensional: they are not
             rescaled); None for none.
@@ -95,10 +127,14 @@ class Problem(eqx.Module):
         time_scale: reference time [s] for free durations.
         control_continuity: whether controls are continuous between phases (Eq. 23); a link between two
             parameter-free laws (e.g. two gravity turns) is implied by state continuity and is skipped.
+        x0_bounds: `(lower, upper)`, each (n,) in physical units: the initial state as a constraint,
+            bounds on the first state point of the first phase (lower = upper = x0 fixes a component,
+            +-inf frees it); None leaves x0 a guess only (constrain it through `equality` instead).
 
     Raises:
         ValueError: on a structural mistake (duplicate or unknown names, a state-count mismatch, a
-            control-count mismatch, a gravity turn with no angle to follow).
+            control-count mismatch, a gravity turn with no angle to follow, a path constraint or link of
+            the wrong shape, a bound with lower > upper).
     """
 
     phases: tuple[Phase, ...]
@@ -113,6 +149,7 @@ class Problem(eqx.Module):
     state_scale: Array
     time_scale: Array
     control_continuity: bool = eqx.field(static=True)
+    x0_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = eqx.field(static=True, default=None)
 
     def __init__(
         self,
@@ -128,6 +165,7 @@ class Problem(eqx.Module):
         state_scale=None,
         time_scale=1.0,
         control_continuity=True,
+        x0_bounds=None,
     ):
         self.phases = tuple(phases)
         self.state_names = tuple(state_names)
@@ -142,6 +180,7 @@ class Problem(eqx.Module):
         self.state_scale = jnp.ones(n) if state_scale is None else jnp.asarray(state_scale, dtype=float)
         self.time_scale = jnp.asarray(time_scale, dtype=float)
         self.control_continuity = control_continuity
+        self.x0_bounds = _optional_bounds(x0_bounds)
         self._validate()
 
     def _validate(self):
@@ -193,6 +232,7 @@ class Problem(eqx.Module):
                     f"phase '{ph.name}': dynamics returns shape {getattr(out, 'shape', out)} but the "
                     f"problem has {n} states {self.state_names}; f(t, x, u, p) must return ({n},)."
                 )
+        validate_path(self)
 
     @property
     def num_states(self) -> int:
@@ -240,6 +280,11 @@ class Problem(eqx.Module):
             controls=tuple(changes.pop("controls", ph.controls)),
             duration=changes.pop("duration", ph.duration),
             duration_bounds=changes.pop("duration_bounds", ph.duration_bounds),
+            path_eq=changes.pop("path_eq", ph.path_eq),
+            path_ineq=changes.pop("path_ineq", ph.path_ineq),
+            state_bounds=changes.pop("state_bounds", ph.state_bounds),
+            control_bounds=changes.pop("control_bounds", ph.control_bounds),
+            link=changes.pop("link", ph.link),
         )
         if changes:
             raise ValueError(f"unknown Phase fields {sorted(changes)}.")
@@ -257,6 +302,7 @@ class Problem(eqx.Module):
             self.state_scale,
             self.time_scale,
             self.control_continuity,
+            self.x0_bounds,
         )
 
 

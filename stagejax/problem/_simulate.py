@@ -181,8 +181,20 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     term = diffrax.ODETerm(field)
     controller = diffrax.PIDController(rtol=rtol, atol=atol)
 
+    def enter(i, y):
+        # A phase's link (a mass drop, a jettison) maps the previous phase's final state to its first one.
+        def branch(k):
+            link = problem.phases[k].link
+            return (lambda y: y) if link is None else (lambda y, link=link: link(y * scale, p) / scale)
+
+        return lax.switch(i, [branch(k) for k in range(P)], y)
+
+    linked = any(ph.link is not None for ph in problem.phases)
+
     def phase(carry, i):
         y, t_start = carry
+        if linked:
+            y = enter(i, y)
         args = (i, t_start, durations[i])
 
         def interval(y, k):

@@ -33,6 +33,15 @@ from ..nlp._gram import GramStructure, gram_structure
 from ..problem._laws import Free
 from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess, phase_groups
 from ..problem._simulate import PhaseHistory, control_values, guess_parameters, make_boundary, simulate_phases
+from ._path import (
+    PathLayout,
+    PathPoints,
+    check_finite_at,
+    path_eq,
+    path_ineq,
+    path_layout,
+    path_row_patterns,
+)
 
 
 class AbstractTranscription(eqx.Module):
@@ -76,6 +85,26 @@ class AbstractTranscription(eqx.Module):
     def point_taus(self, segments: int) -> np.ndarray:
         """Normalised times of the state points (nodes; collocation adds midpoints)."""
         return np.linspace(0.0, 1.0, self.num_points(segments))
+
+    def path_points(self, segments: int) -> PathPoints:
+        """Where path constraints are enforced: here every state point, which must be a control node."""
+        K = self.num_points(segments)
+        return PathPoints(
+            tuple(float(t) for t in self.point_taus(segments)),
+            tuple((j,) for j in range(K)),
+            tuple((j,) for j in range(K)),
+            tuple(min(j, segments - 1) for j in range(K)),
+        )
+
+    def path_states(self, problem: Problem, groups, d: Decoded) -> list[tuple[Array, Array, Array]]:
+        """Per phase, the times (K,), states (K, n) and controls (K, m) at the path points."""
+        out = []
+        for i in range(len(problem.phases)):
+            taus = jnp.linspace(0.0, 1.0, d.states[i].shape[0])
+            ts = d.t_start[i] + d.durations[i] * taus
+            us = controls_at(problem, i, d.law_params[i], taus, ts, d.states[i], d.p)
+            out.append((ts, d.states[i], us))
+        return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,6 +271,8 @@ class TranscribedProblem(eqx.Module):
     num_ineq: int = eqx.field(static=True)
     groups: tuple[tuple[int, ...], ...] = eqx.field(static=True)
     structure: GramStructure | None = None
+    path: PathLayout | None = eqx.field(static=True, default=None)
+    ineq_pattern: ColoredJacobian | None = None
 
     # -- decoding ---------------------------------------------------------------------------------
     def decode(self, z: Array) -> Decoded:
@@ -287,12 +318,27 @@ class TranscribedProblem(eqx.Module):
         d = self.decode(z)
         return jnp.concatenate([D.ravel() for D in self.method.defects(self.problem, self.groups, d)])
 
+    def local_eq(self, z: Array) -> Array:
+        """The rows local to the mesh: the defects, then the path equalities (scaled)."""
+        if self.path is None or self.path.num_eq == 0:
+            return self.defect_eq(z)
+        return jnp.concatenate([self.defect_eq(z), path_eq(self, z)])
+
     def boundary_eq(self, z: Array) -> Array:
-        """State and control continuity between phases and the problem's equalities (scaled)."""
+        """State continuity (or the phases' links) and control continuity between phases, and the
+        problem's equalities (scaled)."""
         prob = self.problem
         b = self.boundary(self.decode(z))
         parts = [jnp.zeros(0)]
-        if len(prob.phases) > 1:
+        if any(ph.link is not None for ph in prob.phases):
+            entry = jnp.stack(
+                [
+                    b.x_end[i - 1] if ph.link is None else ph.link(b.x_end[i - 1], b.p)
+                    for i, ph in enumerate(prob.phases[1:], start=1)
+                ]
+            )
+            parts.append(((b.x_start[1:] - entry) / prob.state_scale).ravel())
+        elif len(prob.phases) > 1:
             parts.append(((b.x_start[1:] - b.x_end[:-1]) / prob.state_scale).ravel())
         links = control_links(prob)
         if links:
@@ -302,15 +348,26 @@ class TranscribedProblem(eqx.Module):
         return jnp.concatenate(parts)
 
     def eq(self, z: Array) -> Array:
-        """All equality constraints: defects, then continuity and the problem's equalities."""
-        return jnp.concatenate([self.defect_eq(z), self.boundary_eq(z)])
+        """All equality constraints: defects, path equalities, then continuity and the problem's
+        equalities."""
+        return jnp.concatenate([self.local_eq(z), self.boundary_eq(z)])
 
-    def ineq(self, z: Array) -> Array:
+    def boundary_ineq(self, z: Array) -> Array:
         """The problem's inequalities (<= 0) at z."""
         b = self.boundary(self.decode(z))
         if self.problem.inequality is None:
             return jnp.zeros(0)
         return jnp.atleast_1d(self.problem.inequality(b))
+
+    def path_ineq(self, z: Array) -> Array:
+        """The path inequalities (<= 0) of every phase at every path point."""
+        return path_ineq(self, z)
+
+    def ineq(self, z: Array) -> Array:
+        """All inequalities (<= 0): the problem's, then the path inequalities."""
+        if self.path is None or self.path.num_ineq == 0:
+            return self.boundary_ineq(z)
+        return jnp.concatenate([self.boundary_ineq(z), self.path_ineq(z)])
 
     def _boundary_jacobian(self, fun, z: Array) -> Array:
         # Boundary rows depend only on the few columns in boundary_cols: forward mode over those alone.
@@ -321,12 +378,16 @@ class TranscribedProblem(eqx.Module):
     def eq_jac(self, z: Array) -> Array:
         """Jacobian of `eq` (dense): coloured forward mode for the defects, then the boundary rows."""
         return jnp.concatenate(
-            [self.eq_pattern(self.defect_eq, z), self._boundary_jacobian(self.boundary_eq, z)]
+            [self.eq_pattern(self.local_eq, z), self._boundary_jacobian(self.boundary_eq, z)]
         )
 
     def ineq_jac(self, z: Array) -> Array:
-        """Jacobian of `ineq` (dense)."""
-        return self._boundary_jacobian(self.ineq, z)
+        """Jacobian of `ineq` (dense): the boundary rows, then the path rows by coloured forward mode."""
+        if self.path is None or self.path.num_ineq == 0:
+            return self._boundary_jacobian(self.boundary_ineq, z)
+        return jnp.concatenate(
+            [self._boundary_jacobian(self.boundary_ineq, z), self.ineq_pattern(self.path_ineq, z)]
+        )
 
     @property
     def nlp(self):
@@ -408,12 +469,30 @@ class TranscribedProblem(eqx.Module):
             u_end = np.stack([np.asarray(h.u[-1]) for h in hist])
             law_params = fixed_point_guess(prob, law_params, lambda _, a=u_start, b=u_end: (a, b))
         hist = run(law_params)
-        return self.encode(durations, p, law_params, [h.x for h in hist])
+        z = self.encode(durations, p, law_params, [h.x for h in hist])
+        check_finite_at(self, z)
+        return z
 
     def guess_history(self, z: Array) -> list[PhaseHistory]:
         """Phase histories of the trajectory at z (same as `unpack`, as PhaseHistory objects)."""
         traj = self.unpack(z)
         return [PhaseHistory(ph.name, ph.t, ph.x, ph.u) for ph in traj.phases]
+
+
+def state_point_bounds(problem: Problem, i: int, npts: int) -> tuple[np.ndarray, np.ndarray]:
+    """Scaled lower and upper bounds of phase i's npts state points: its `state_bounds` and, on the first
+    point of the first phase, the problem's `x0_bounds` (unbounded where neither is given)."""
+    n = problem.num_states
+    scale = np.asarray(problem.state_scale)
+    lo, hi = np.full((npts, n), -np.inf), np.full((npts, n), np.inf)
+    bounds = problem.phases[i].state_bounds
+    if bounds is not None:
+        lo[:] = np.asarray(bounds[0]) / scale
+        hi[:] = np.asarray(bounds[1]) / scale
+    if i == 0 and problem.x0_bounds is not None:
+        lo[0] = np.maximum(lo[0], np.asarray(problem.x0_bounds[0]) / scale)
+        hi[0] = np.minimum(hi[0], np.asarray(problem.x0_bounds[1]) / scale)
+    return lo.ravel(), hi.ravel()
 
 
 def transcribe(problem: Problem, transcription: AbstractTranscription) -> TranscribedProblem:
@@ -454,9 +533,12 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     laws = []
     for ph, s in zip(problem.phases, segs, strict=True):
         per = []
-        for law in ph.controls:
+        for c, law in enumerate(ph.controls):
             k = law.num_params(s + 1)
             lo, hi = law.param_bounds(s + 1)
+            if ph.control_bounds is not None and isinstance(law, Free):
+                lo = np.maximum(lo, ph.control_bounds[0][c])
+                hi = np.minimum(hi, ph.control_bounds[1][c])
             lower.extend(lo)
             upper.extend(hi)
             per.append((offset, k))
@@ -464,10 +546,11 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         laws.append(tuple(per))
 
     states = []
-    for npts in points:
+    for i, npts in enumerate(points):
         states.append((offset, npts * n))
-        lower.extend([-np.inf] * (npts * n))
-        upper.extend([np.inf] * (npts * n))
+        lo, hi = state_point_bounds(problem, i, npts)
+        lower.extend(lo)
+        upper.extend(hi)
         offset += npts * n
 
     layout = Layout(
@@ -512,21 +595,47 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
                 cols += point_cols(i, j)
             row = np.unique(np.asarray(cols, dtype=int))
             eq_rows.extend([row] * rps)
+    num_defects = len(eq_rows)
+    # Path rows (transcription/_path.py) follow the defects among the coloured rows.
+    path = path_layout(problem, transcription, segs, num_defects, 0)
+    path_ineq_rows, path_segment = [], []
+    if path is not None:
+        base = [global_cols + phase_law_cols[i] for i in range(P)]
+        path_eq_rows, path_segment, path_ineq_rows = path_row_patterns(
+            problem, transcription, segs, path, point_cols, base, free_nodes
+        )
+        eq_rows.extend(path_eq_rows)
 
     # The band of the Gram structure, in mesh order: each phase's defect rows, then the state continuity
     # rows of its junction with the next phase (boundary_eq's first P - 1 blocks of n rows, each reading one
     # state of the phase's last point and of the next phase's first point), which couple only neighbouring
     # segments. The other boundary rows (control links, the problem's equalities) form the border.
+    # A path equality row joins the block of its segment (transcription/_path.py), after its defect rows.
     band_cols, band_index, band_sizes = [], [], []
     row = 0
+    path_row = num_defects
     for i, s in enumerate(segs):
-        band_cols += eq_rows[row : row + s * rps]
-        band_index += list(range(row, row + s * rps))
-        band_sizes += [rps] * s
+        k_path = 0 if path is None else path.sizes[i][0] * path.points[i]
+        if k_path:
+            mine = path_segment[path_row - num_defects : path_row - num_defects + k_path]
+            for k in range(s):
+                extra = [path_row + r for r in range(k_path) if mine[r] == k]
+                band_cols += eq_rows[row + k * rps : row + (k + 1) * rps] + [eq_rows[r] for r in extra]
+                band_index += list(range(row + k * rps, row + (k + 1) * rps)) + extra
+                band_sizes.append(rps + len(extra))
+            path_row += k_path
+        else:
+            band_cols += eq_rows[row : row + s * rps]
+            band_index += list(range(row, row + s * rps))
+            band_sizes += [rps] * s
         row += s * rps
         if i < P - 1:
             last, first = point_cols(i, points[i] - 1), point_cols(i + 1, 0)
-            band_cols += [np.asarray(sorted((last[c], first[c])), dtype=int) for c in range(n)]
+            if problem.phases[i + 1].link is None:
+                band_cols += [np.asarray(sorted((last[c], first[c])), dtype=int) for c in range(n)]
+            else:
+                # A link's row c reads every state of the previous phase's last point.
+                band_cols += [np.unique(np.asarray(last + [first[c]], dtype=int)) for c in range(n)]
             start = len(eq_rows) + i * n
             band_index += list(range(start, start + n))
             band_sizes.append(n)
@@ -550,10 +659,13 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         0,
         0,
         phase_groups(problem),
+        path=path,
     )
     z = jnp.zeros(offset)
     num_eq = jax.eval_shape(draft.eq, z).shape[0]
     num_ineq = jax.eval_shape(draft.ineq, z).shape[0]
+    if path is not None:
+        path = dataclasses.replace(path, ineq_start=jax.eval_shape(draft.boundary_ineq, z).shape[0])
     return TranscribedProblem(
         problem,
         transcription,
@@ -565,8 +677,9 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         num_eq,
         num_ineq,
         draft.groups,
-        # Defect and state continuity rows in mesh order are block tridiagonal once the global columns
-        # are held out; the other boundary rows form the border (ESGRA's structured factorisation).
+        # Defect, path equality and state continuity rows in mesh order are block tridiagonal once the
+        # global columns are held out; the other boundary rows form the border (ESGRA's structured
+        # factorisation).
         gram_structure(
             band_cols,
             band_sizes,
@@ -576,4 +689,6 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
             brow,
             row_index=np.asarray(band_index, dtype=int),
         ),
+        path=path,
+        ineq_pattern=None if path is None or path.num_ineq == 0 else color_pattern(path_ineq_rows, offset),
     )

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._base import AbstractTranscription, controls_at, eval_dynamics
+from ._path import PathPoints
 
 
 class HermiteSimpson(AbstractTranscription):
@@ -68,3 +69,43 @@ class HermiteSimpson(AbstractTranscription):
 
     def point_taus(self, segments):
         return np.linspace(0.0, 1.0, self.num_points(segments))
+
+    def path_points(self, segments):
+        # Nodes and midpoints in time order; a compressed midpoint's state is the Hermite interpolant of
+        # its segment's two nodes, and a Free control there is the mean of the two node values.
+        K = 2 * segments + 1
+        states = [(q // 2,) if q % 2 == 0 else (q // 2, q // 2 + 1) for q in range(K)]
+        nodes = [(q // 2,) if q % 2 == 0 else (q // 2, q // 2 + 1) for q in range(K)]
+        if not self.compressed:
+            states = [(q,) for q in range(K)]
+        return PathPoints(
+            tuple(float(t) for t in np.linspace(0.0, 1.0, K)),
+            tuple(states),
+            tuple(nodes),
+            tuple(min(q // 2, segments - 1) for q in range(K)),
+        )
+
+    def path_states(self, problem, groups, d):
+        if not self.compressed:
+            return super().path_states(problem, groups, d)
+        P = len(problem.phases)
+        X = d.states
+        h = [d.durations[i] / (X[i].shape[0] - 1) for i in range(P)]
+        taus = [jnp.linspace(0.0, 1.0, X[i].shape[0]) for i in range(P)]
+        ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
+        us = [controls_at(problem, i, d.law_params[i], taus[i], ts[i], X[i], d.p) for i in range(P)]
+        F = eval_dynamics(problem, groups, ts, X, us, d.p)
+        out = []
+        for i in range(P):
+            xm = 0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:])
+            tau_m = 0.5 * (taus[i][:-1] + taus[i][1:])
+            t_m = d.t_start[i] + d.durations[i] * tau_m
+            u_m = controls_at(problem, i, d.law_params[i], tau_m, t_m, xm, d.p)
+            out.append(tuple(_interleave(a, b) for a, b in ((ts[i], t_m), (X[i], xm), (us[i], u_m))))
+        return out
+
+
+def _interleave(nodes, mids):
+    """Node values (s + 1, ...) and midpoint values (s, ...) in time order (2 s + 1, ...)."""
+    both = jnp.stack([nodes[:-1], mids], axis=1).reshape((-1,) + nodes.shape[1:])
+    return jnp.concatenate([both, nodes[-1:]])
