@@ -31,6 +31,7 @@ from .nlp import Multipliers as Multipliers  # noqa: E402
 from .nlp import Solution as Solution  # noqa: E402
 from .nlp import Status as Status  # noqa: E402
 from .nlp import minimize as minimize  # noqa: E402
+from .problem import Boundary as Boundary  # noqa: E402
 from .problem import Constant as Constant  # noqa: E402
 from .problem import Free as Free  # noqa: E402
 from .problem import GravityTurn as GravityTurn  # noqa: E402
@@ -42,4 +43,7 @@ from .sweeps import payload_sensitivities as payload_sensitivities  # noqa: E402
 from .sweeps import sweep as sweep  # noqa: E402
 from .transcription import HermiteSimpson as HermiteSimpson  # noqa: E402
 from .transcription import MultipleShooting as MultipleShooting  # noqa: E402
+from .transcription import PhaseTrajectory as PhaseTrajectory  # noqa: E402
+from .transcription import Trajectory as Trajectory  # noqa: E402
+from .transcription import TranscribedProblem as TranscribedProblem  # noqa: E402
 from .transcription import transcribe as transcribe  # noqa: E402

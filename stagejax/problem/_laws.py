@@ -138,23 +138,29 @@ class Free(AbstractControlLaw):
     Arguments:
         guess: initial value at every node, or a function of tau in [0, 1] giving it.
         lower, upper: bounds of the node values.
+        midpoints: also a value at the midpoint of every segment (2 s + 1 values on s segments,
+            piecewise linear between them). Hermite-Simpson then has an independent control at each
+            collocation midpoint, as in Betts (2010, Sec. 4.6.6), which a nonconvex path equality there
+            (|u| = 1) needs: the mean of two unit vectors is not one.
     """
 
     guess: float | Callable = 0.0
     lower: float = -math.inf
     upper: float = math.inf
+    midpoints: bool = eqx.field(static=True, default=False)
 
     def num_params(self, nodes):
-        return nodes
+        return 2 * nodes - 1 if self.midpoints else nodes
 
     def initial_params(self, nodes):
-        tau = np.linspace(0.0, 1.0, nodes)
+        tau = np.linspace(0.0, 1.0, self.num_params(nodes))
         if callable(self.guess):
             return np.asarray([float(self.guess(s)) for s in tau], dtype=float)
-        return np.full(nodes, float(self.guess))
+        return np.full(tau.shape[0], float(self.guess))
 
     def param_bounds(self, nodes):
-        return np.full(nodes, self.lower, dtype=float), np.full(nodes, self.upper, dtype=float)
+        k = self.num_params(nodes)
+        return np.full(k, self.lower, dtype=float), np.full(k, self.upper, dtype=float)
 
     def value(self, params, tau, t, x, p):
         grid = jnp.linspace(0.0, 1.0, params.shape[0])

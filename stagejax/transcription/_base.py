@@ -41,6 +41,7 @@ from ._path import (
     path_ineq,
     path_layout,
     path_row_patterns,
+    split_path_rows,
 )
 
 
@@ -87,11 +88,10 @@ class AbstractTranscription(eqx.Module):
         return np.linspace(0.0, 1.0, self.num_points(segments))
 
     def path_points(self, segments: int) -> PathPoints:
-        """Where path constraints are enforced: here every state point, which must be a control node."""
+        """Where path constraints are enforced: here every state point (a control node)."""
         K = self.num_points(segments)
         return PathPoints(
             tuple(float(t) for t in self.point_taus(segments)),
-            tuple((j,) for j in range(K)),
             tuple((j,) for j in range(K)),
             tuple(min(j, segments - 1) for j in range(K)),
         )
@@ -473,10 +473,59 @@ class TranscribedProblem(eqx.Module):
         check_finite_at(self, z)
         return z
 
+    def guess_from(self, phases, p: dict | None = None, law_params=None) -> Array:
+        """A guess from a trajectory in physical units, interpolated onto this mesh.
+
+        Arguments:
+            phases: per phase, samples `t` (k,), `x` (k, n) and optionally `u` (k, m) (mappings or
+                objects), or a `Trajectory` (a previous solution, e.g. on a coarser mesh).
+            p: parameter values; law_params: parameters of the laws that are not `Free`
+                (`transcription/_guess.py` says what the defaults are).
+
+        Returns:
+            The decision vector, for `solve(problem, transcription, guess=z)`.
+
+        Raises:
+            ValueError: on a wrong number of phases or a sample of the wrong shape.
+        """
+        from ._guess import guess_from_samples
+
+        return guess_from_samples(self, phases, p=p, law_params=law_params)
+
+    def path_values(self, z: Array) -> dict:
+        """Per phase with path constraints, {"t", "eq", "ineq"}: the path residuals at the path points.
+
+        Arguments:
+            z: the decision vector.
+
+        Returns:
+            A dict phase name -> {"t": (K,), "eq": (K, k_eq), "ineq": (K, k_ineq)} (NumPy).
+        """
+        return split_path_rows(self, self.eq(z), self.ineq(z), z)
+
+    def path_multipliers(self, result) -> dict:
+        """Per phase with path constraints, the multipliers of its path rows at the path points.
+
+        Arguments:
+            result: the NLP solver's Solution (`OCPSolution.result`), whose `multipliers` are split.
+
+        Returns:
+            A dict phase name -> {"t": (K,), "eq": (K, k_eq), "ineq": (K, k_ineq)} (NumPy; inequality
+            multipliers >= 0 at a KKT point, zero where inactive).
+        """
+        return split_path_rows(self, result.multipliers.eq, result.multipliers.ineq, result.x)
+
     def guess_history(self, z: Array) -> list[PhaseHistory]:
         """Phase histories of the trajectory at z (same as `unpack`, as PhaseHistory objects)."""
         traj = self.unpack(z)
         return [PhaseHistory(ph.name, ph.t, ph.x, ph.u) for ph in traj.phases]
+
+
+def free_span(num_values: int, segments: int, k: int) -> slice:
+    """The values of a Free law (num_values on a uniform grid) that segment k of `segments` interpolates:
+    its two nodes (segments + 1 values), or its nodes and midpoint (`Free(midpoints=True)`)."""
+    per = (num_values - 1) // segments
+    return slice(k * per, (k + 1) * per + 1)
 
 
 def state_point_bounds(problem: Problem, i: int, npts: int) -> tuple[np.ndarray, np.ndarray]:
@@ -590,7 +639,7 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         for k in range(s):
             cols = global_cols + phase_law_cols[i]
             for nodes in free_nodes[i]:
-                cols += [int(nodes[k]), int(nodes[k + 1])]
+                cols += [int(c) for c in nodes[free_span(len(nodes), s, k)]]
             for j in transcription.segment_points(s, k):
                 cols += point_cols(i, j)
             row = np.unique(np.asarray(cols, dtype=int))
@@ -686,7 +735,8 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
             num_eq,
             offset,
             np.asarray(global_cols + [c for cols in phase_law_cols for c in cols], dtype=int),
-            brow,
+            # ESGRA appends the inequality rows to the border: the path inequalities' columns join it.
+            np.unique(np.concatenate([brow, *path_ineq_rows])) if path_ineq_rows else brow,
             row_index=np.asarray(band_index, dtype=int),
         ),
         path=path,

@@ -72,16 +72,14 @@ class HermiteSimpson(AbstractTranscription):
 
     def path_points(self, segments):
         # Nodes and midpoints in time order; a compressed midpoint's state is the Hermite interpolant of
-        # its segment's two nodes, and a Free control there is the mean of the two node values.
+        # its segment's two nodes.
         K = 2 * segments + 1
         states = [(q // 2,) if q % 2 == 0 else (q // 2, q // 2 + 1) for q in range(K)]
-        nodes = [(q // 2,) if q % 2 == 0 else (q // 2, q // 2 + 1) for q in range(K)]
         if not self.compressed:
             states = [(q,) for q in range(K)]
         return PathPoints(
             tuple(float(t) for t in np.linspace(0.0, 1.0, K)),
             tuple(states),
-            tuple(nodes),
             tuple(min(q // 2, segments - 1) for q in range(K)),
         )
 

@@ -32,13 +32,11 @@ class PathPoints:
     Fields (one entry per point, in time order):
         taus: normalised phase times.
         state_points: indices of the phase's state points the state at the point depends on.
-        free_nodes: indices of the control nodes that a `Free` law interpolates there.
         segment: the segment whose Gram block the point's rows join.
     """
 
     taus: tuple[float, ...]
     state_points: tuple[tuple[int, ...], ...]
-    free_nodes: tuple[tuple[int, ...], ...]
     segment: tuple[int, ...]
 
 
@@ -75,6 +73,15 @@ def path_layout(problem, method, segments, eq_start: int, ineq_start: int) -> Pa
     return PathLayout(path_sizes(problem), points, eq_start, ineq_start)
 
 
+def _grid_neighbours(num_values: int, tau: float) -> tuple[int, ...]:
+    # The values of a piecewise-linear law on a uniform grid of num_values that its value at tau reads.
+    g = tau * (num_values - 1)
+    lo = int(np.floor(g + 1e-9))
+    if abs(g - round(g)) < 1e-9:
+        return (int(round(g)),)
+    return (lo, lo + 1)
+
+
 def path_row_patterns(problem, method, segments, layout: PathLayout, point_cols, base_cols, free_nodes):
     """Column patterns of the path rows.
 
@@ -98,7 +105,7 @@ def path_row_patterns(problem, method, segments, layout: PathLayout, point_cols,
             for j in pts.state_points[q]:
                 cols += point_cols(i, j)
             for nodes in free_nodes[i]:
-                cols += [int(nodes[j]) for j in pts.free_nodes[q]]
+                cols += [int(nodes[j]) for j in _grid_neighbours(len(nodes), pts.taus[q])]
             row = np.unique(np.asarray(cols, dtype=int))
             eq_rows += [row] * k_eq
             eq_segments += [pts.segment[q]] * k_eq
