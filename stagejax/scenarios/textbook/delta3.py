@@ -133,7 +133,7 @@ def launch_state() -> np.ndarray:
     return np.concatenate([r0, v0, [M0]])
 
 
-def _direction_guess(start_deg, end_deg):
+def _direction_guess(start_deg, end_deg, midpoints):
     # Thrust in the launch meridian's vertical plane, tilting from `start_deg` to `end_deg` from the
     # local vertical towards east (the guess only; the optimum is found by the solver).
     up = np.array([math.cos(LATITUDE), 0.0, math.sin(LATITUDE)])
@@ -146,19 +146,26 @@ def _direction_guess(start_deg, end_deg):
 
         return guess
 
-    return tuple(Free(guess=component(c), midpoints=True) for c in range(3))
+    return tuple(Free(guess=component(c), midpoints=midpoints) for c in range(3))
 
 
 GUESS_TILTS = ((0.0, 56.4), (56.4, 71.9), (71.9, 78.1), (79.2, 134.9))
 
 
-def delta3_problem(tilts=GUESS_TILTS, second_duration: float = 663.0) -> Problem:
+def delta3_problem(tilts=GUESS_TILTS, second_duration: float = 663.0, midpoints: bool = True) -> Problem:
     """Betts' Delta III problem: four phases, mass drops at staging, |u| = 1, |r| >= R_E.
+
+    The thrust direction's components are `Free` controls. With Hermite-Simpson they need a value at
+    every midpoint (`midpoints=True`), where |u| = 1 is enforced too; with multiple shooting, whose path
+    points are the nodes only, give `midpoints=False`: a midpoint value would then be unconstrained
+    (|u| could grow without bound between nodes), while a control linear between unit node values has
+    |u| <= 1 (the published optimum is approached as the mesh is refined).
 
     Arguments:
         tilts: per phase, the guessed thrust direction's tilt from the launch vertical towards east
             [deg] at the phase's start and end (the guess is the forward simulation of these).
         second_duration: guess of the second stage's burn [s].
+        midpoints: whether the Free controls have a value at each segment midpoint (see above).
 
     Returns:
         The Problem (objective: -m(t_f) / M0); published optimum `PUBLISHED_FINAL_MASS` at
@@ -168,6 +175,8 @@ def delta3_problem(tilts=GUESS_TILTS, second_duration: float = 663.0) -> Problem
     first_mdot = FIRST_PROP / FIRST_BURN
     second_mdot = SECOND_PROP / SECOND_BURN
     srb_dry = SRB_TOTAL - SRB_PROP
+    # The guessed tilts come from a forward simulation whose final orbit is close to the target in
+    # a, e and omega (a Nelder-Mead search over these five angles, done once, offline).
     stages = [
         ("boost6", 6 * SRB_THRUST + FIRST_THRUST, 6 * srb_mdot + first_mdot, 75.2, None, tilts[0]),
         ("boost3", 3 * SRB_THRUST + FIRST_THRUST, 3 * srb_mdot + first_mdot, 75.2, 6 * srb_dry, tilts[1]),
@@ -180,7 +189,7 @@ def delta3_problem(tilts=GUESS_TILTS, second_duration: float = 663.0) -> Problem
             Phase(
                 name,
                 DeltaDynamics(jnp.asarray(thrust), jnp.asarray(mdot)),
-                _direction_guess(*tilt),
+                _direction_guess(*tilt, midpoints),
                 duration=duration,
                 duration_bounds=(1.0, SECOND_BURN) if name == "second" else None,
                 path_eq=unit_direction,
