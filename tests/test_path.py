@@ -101,17 +101,23 @@ def test_path_rows_jacobian_matches_finite_differences(linked):
 
 
 def test_path_rows_sit_in_the_gram_band_and_the_structured_solve_is_exact(linked):
-    # Path equalities join the band; the path inequalities (appended to the border by ESGRA) must have
-    # their columns among the border columns, else the structured solve is wrong (an O(1) residual).
+    # Path equalities and inequalities (with their slacks) join the band beside their segment; a wrong
+    # block or border pattern makes the structured solve wrong (an O(1) residual).
     # Reference: the residual of the same scaled matrix in numpy, for a right-hand side in its range,
     # as tests/test_gram.py does; the dense Cholesky reaches ~1e-15 here, the structured solve within
     # a few orders of it (its Woodbury step loses about cond(B) eps): 1e-10.
     tp, z = linked
     fn = _Functions(tp.nlp, z.shape[0], tp.num_eq, tp.num_ineq, z.dtype)
     assert fn.structure is not None
-    banded = np.asarray(tp.structure.banded_rows).ravel()
+    banded = set(np.asarray(tp.structure.banded_rows).ravel().tolist())
     start = tp.path.eq_start
-    assert set(range(start, start + tp.path.num_eq)) <= set(banded.tolist())
+    assert set(range(start, start + tp.path.num_eq)) <= banded
+    # The path inequalities are banded too (in the slack-augmented numbering), the problem's own two
+    # inequalities are in the border.
+    assert fn.structure.augmented
+    first = tp.num_eq + tp.path.ineq_start
+    assert set(range(first, first + tp.path.num_ineq)) <= banded
+    assert {tp.num_eq, tp.num_eq + 1} <= set(np.asarray(fn.structure.border_rows).tolist())
     za = jnp.concatenate([z, jnp.maximum(-fn.ineq(z), 0.0) + 0.1])
     jac = jax.jit(fn.jacobian)(za)
     free = jnp.ones(jac.shape[1], bool)

@@ -49,6 +49,10 @@ class GramStructure(eqx.Module):
         border_rows: (r_2,) the equality rows outside the banded part. The solver appends the
             inequality rows (and their slack columns) to the border.
         border_cols: (c_2,) every column that a border row may depend on (slacks aside).
+        augmented: False: the structure covers the equality rows and the solver appends the inequality
+            rows to the border (`augment`). True: it already describes the slack-augmented Jacobian
+            (rows: equalities then inequalities; columns: variables then one slack per inequality),
+            some inequality rows being in the band (path inequalities beside their segment).
     """
 
     banded_rows: Array
@@ -56,6 +60,7 @@ class GramStructure(eqx.Module):
     global_cols: Array
     border_rows: Array
     border_cols: Array
+    augmented: bool = eqx.field(static=True, default=False)
 
 
 def gram_structure(
@@ -67,6 +72,7 @@ def gram_structure(
     border_cols: np.ndarray,
     target_block: int = 24,
     row_index: np.ndarray | None = None,
+    num_ineq: int = 0,
 ) -> GramStructure | None:
     """The GramStructure of a Jacobian from the column patterns of its banded rows, in band order.
 
@@ -80,11 +86,16 @@ def gram_structure(
         border_cols: the columns that the border rows (and the inequalities) depend on.
         target_block: consecutive natural blocks are merged into blocks of about this many rows.
         row_index: (len(row_cols),) the Jacobian row of each banded row; default rows 0, 1, ...
+        num_ineq: 0 (default): the rows are equalities and the inequalities join the border in the
+            solver. Otherwise the structure is of the slack-augmented Jacobian (`GramStructure.augmented`)
+            with this many inequality rows: row num_rows + j is inequality j, whose slack is column
+            num_cols + j (included by the caller in that row's `row_cols` when the row is banded).
 
     Returns:
         The structure, or None when the rows do not form a block-tridiagonal pattern (then the solver
         factorises densely).
     """
+    num_rows, num_cols = num_rows + num_ineq, num_cols + num_ineq
     global_cols = np.unique(np.asarray(global_cols, dtype=int))
     is_global = np.zeros(num_cols, bool)
     is_global[global_cols] = True
@@ -134,6 +145,7 @@ def gram_structure(
         jnp.asarray(global_cols, dtype=jnp.int32),
         jnp.asarray(border, dtype=jnp.int32),
         jnp.asarray(np.unique(np.asarray(border_cols, dtype=int)), dtype=jnp.int32),
+        augmented=num_ineq > 0,
     )
 
 
@@ -267,7 +279,10 @@ def structured_gram(a, structure: GramStructure, ridge) -> StructuredGram:
 
 def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructure:
     """The structure of the slack-augmented constraints (c(x), d(x) + s): inequality rows join the border
-    and padding indices move to the new row count."""
+    and padding indices move to the new row count (a structure that is `augmented` already is returned as
+    it is)."""
+    if structure.augmented:
+        return structure
     m = num_eq + num_ineq
     rows = jnp.where(structure.banded_rows >= num_eq, m, structure.banded_rows)
     border = jnp.concatenate(

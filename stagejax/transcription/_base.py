@@ -647,10 +647,10 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     num_defects = len(eq_rows)
     # Path rows (transcription/_path.py) follow the defects among the coloured rows.
     path = path_layout(problem, transcription, segs, num_defects, 0)
-    path_ineq_rows, path_segment = [], []
+    path_ineq_rows, path_segment, ineq_segment = [], [], []
     if path is not None:
         base = [global_cols + phase_law_cols[i] for i in range(P)]
-        path_eq_rows, path_segment, path_ineq_rows = path_row_patterns(
+        path_eq_rows, path_segment, path_ineq_rows, ineq_segment = path_row_patterns(
             problem, transcription, segs, path, point_cols, base, free_nodes
         )
         eq_rows.extend(path_eq_rows)
@@ -659,20 +659,29 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     # rows of its junction with the next phase (boundary_eq's first P - 1 blocks of n rows, each reading one
     # state of the phase's last point and of the next phase's first point), which couple only neighbouring
     # segments. The other boundary rows (control links, the problem's equalities) form the border.
-    # A path equality row joins the block of its segment (transcription/_path.py), after its defect rows.
+    # A path row joins the block of its segment (transcription/_path.py), after its defect rows: the
+    # equalities, then the inequalities (entered as -(r + 1) for path inequality r, numbered in the
+    # slack-augmented Jacobian once the inequality count is known, below).
     band_cols, band_index, band_sizes = [], [], []
     row = 0
     path_row = num_defects
+    ineq_row = 0
     for i, s in enumerate(segs):
         k_path = 0 if path is None else path.sizes[i][0] * path.points[i]
-        if k_path:
+        k_in = 0 if path is None else path.sizes[i][1] * path.points[i]
+        if k_path or k_in:
             mine = path_segment[path_row - num_defects : path_row - num_defects + k_path]
+            mine_in = ineq_segment[ineq_row : ineq_row + k_in]
             for k in range(s):
                 extra = [path_row + r for r in range(k_path) if mine[r] == k]
+                extra_in = [ineq_row + r for r in range(k_in) if mine_in[r] == k]
                 band_cols += eq_rows[row + k * rps : row + (k + 1) * rps] + [eq_rows[r] for r in extra]
+                band_cols += [path_ineq_rows[r] for r in extra_in]
                 band_index += list(range(row + k * rps, row + (k + 1) * rps)) + extra
-                band_sizes.append(rps + len(extra))
+                band_index += [-(r + 1) for r in extra_in]
+                band_sizes.append(rps + len(extra) + len(extra_in))
             path_row += k_path
+            ineq_row += k_in
         else:
             band_cols += eq_rows[row : row + s * rps]
             band_index += list(range(row, row + s * rps))
@@ -713,8 +722,16 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     z = jnp.zeros(offset)
     num_eq = jax.eval_shape(draft.eq, z).shape[0]
     num_ineq = jax.eval_shape(draft.ineq, z).shape[0]
+    banded_ineq = 0
     if path is not None:
         path = dataclasses.replace(path, ineq_start=jax.eval_shape(draft.boundary_ineq, z).shape[0])
+        for j, r in enumerate(band_index):
+            if r < 0:
+                # Path inequality -r - 1: row num_eq + its index in `ineq`, and its own slack column.
+                k = path.ineq_start - r - 1
+                band_index[j] = num_eq + k
+                band_cols[j] = np.append(band_cols[j], offset + k)
+                banded_ineq += 1
     return TranscribedProblem(
         problem,
         transcription,
@@ -735,9 +752,10 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
             num_eq,
             offset,
             np.asarray(global_cols + [c for cols in phase_law_cols for c in cols], dtype=int),
-            # ESGRA appends the inequality rows to the border: the path inequalities' columns join it.
-            np.unique(np.concatenate([brow, *path_ineq_rows])) if path_ineq_rows else brow,
+            brow,
             row_index=np.asarray(band_index, dtype=int),
+            # With path inequalities in the band, the structure is of the slack-augmented Jacobian.
+            num_ineq=num_ineq if banded_ineq else 0,
         ),
         path=path,
         ineq_pattern=None if path is None or path.num_ineq == 0 else color_pattern(path_ineq_rows, offset),

@@ -91,10 +91,10 @@ def path_row_patterns(problem, method, segments, layout: PathLayout, point_cols,
         free_nodes: per phase, per Free law, the columns of its node values.
 
     Returns:
-        (equality row patterns, the segment of each equality row, inequality row patterns), in row
-        order.
+        (equality row patterns, the segment of each equality row, inequality row patterns, the segment
+        of each inequality row), in row order.
     """
-    eq_rows, eq_segments, ineq_rows = [], [], []
+    eq_rows, eq_segments, ineq_rows, ineq_segments = [], [], [], []
     for i, s in enumerate(segments):
         k_eq, k_in = layout.sizes[i]
         if k_eq == 0 and k_in == 0:
@@ -110,7 +110,8 @@ def path_row_patterns(problem, method, segments, layout: PathLayout, point_cols,
             eq_rows += [row] * k_eq
             eq_segments += [pts.segment[q]] * k_eq
             ineq_rows += [row] * k_in
-    return eq_rows, eq_segments, ineq_rows
+            ineq_segments += [pts.segment[q]] * k_in
+    return eq_rows, eq_segments, ineq_rows, ineq_segments
 
 
 def _values(tp, z, which: str):
