@@ -501,7 +501,8 @@ class TranscribedProblem(eqx.Module):
         Returns:
             A dict phase name -> {"t": (K,), "eq": (K, k_eq), "ineq": (K, k_ineq)} (NumPy).
         """
-        return split_path_rows(self, self.eq(z), self.ineq(z), z)
+        eq, ineq = _eq_and_ineq(self, jnp.asarray(z))
+        return split_path_rows(self, eq, ineq, z)
 
     def path_multipliers(self, result) -> dict:
         """Per phase with path constraints, the multipliers of its path rows at the path points.
@@ -519,6 +520,10 @@ class TranscribedProblem(eqx.Module):
         """Phase histories of the trajectory at z (same as `unpack`, as PhaseHistory objects)."""
         traj = self.unpack(z)
         return [PhaseHistory(ph.name, ph.t, ph.x, ph.u) for ph in traj.phases]
+
+
+# One compiled evaluation instead of op-by-op JAX (path_values is called on concrete z).
+_eq_and_ineq = eqx.filter_jit(lambda tp, z: (tp.eq(z), tp.ineq(z)))
 
 
 def free_span(num_values: int, segments: int, k: int) -> slice:
