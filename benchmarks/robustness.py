@@ -36,9 +36,7 @@ def perturbed_guess(tp, rng, spread: float = 0.1, passes: int = 6):
     Returns:
         The decision vector of the perturbed guess.
     """
-    from stagejax._checks import clipped_law_params
-    from stagejax.problem._problem import fixed_point_guess
-    from stagejax.problem._simulate import guess_parameters, simulate_phases
+    from stagejax.problem._simulate import guess_parameters
 
     prob, lay = tp.problem, tp.layout
 
@@ -56,21 +54,7 @@ def perturbed_guess(tp, rng, spread: float = 0.1, passes: int = 6):
         if par.free:
             p[par.name] = np.clip(float(p[par.name]) * factor(), par.lower, par.upper)
     law_params = [[np.asarray(a, dtype=float) * factor(np.shape(a)) for a in per] for per in law_params]
-    law_params = clipped_law_params(prob, law_params, nodes)
-    taus = tuple(np.asarray(tp.method.point_taus(s)) for s in lay.segments)
-
-    def run(params):
-        hist, _ = simulate_phases(prob, durations, params, p, prob.x0, taus, mesh_points=lay.points)
-        return hist
-
-    for _ in range(passes):
-        hist = run(law_params)
-        u_start = np.stack([np.asarray(h.u[0]) for h in hist])
-        u_end = np.stack([np.asarray(h.u[-1]) for h in hist])
-        law_params = fixed_point_guess(prob, law_params, lambda _, a=u_start, b=u_end: (a, b))
-        law_params = clipped_law_params(prob, law_params, nodes)
-    hist = run(law_params)
-    return np.asarray(tp.encode(durations, p, law_params, [h.x for h in hist]))
+    return np.asarray(tp.guess(passes, start=(durations, law_params, p)))
 
 
 def study(scenario: str, transcription: str, n: int, segments: int, seed: int) -> dict:

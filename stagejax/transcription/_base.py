@@ -448,17 +448,22 @@ class TranscribedProblem(eqx.Module):
             phases.append(PhaseTrajectory(ph.name, ts, d.states[i], us))
         return Trajectory(tuple(phases), d.durations, d.p, d.law_params)
 
-    def guess(self, passes: int = 6) -> Array:
+    def guess(self, passes: int = 6, start=None) -> Array:
         """Initial guess: a forward simulation of the control laws' guessed parameters (diffrax).
 
         The simulation is the re-simulation's program (`simulate_phases`: Dopri8, rtol 1e-9 and atol
         1e-11 on the scaled states here), compiled once. Before the final simulation, `passes`
         fixed-point passes make the guessed controls continuous across phases (e.g. the end of a linear
         pitch-over set to the gravity-turn angle that follows).
+
+        Arguments:
+            passes: fixed-point passes.
+            start: (durations, law_params, p) to start from instead of the problem's guesses (the
+                layout of `stagejax.problem._simulate.guess_parameters`; e.g. perturbed guesses).
         """
         prob, lay = self.problem, self.layout
         nodes = [s + 1 for s in lay.segments]
-        durations, law_params, p = guess_parameters(prob, nodes)
+        durations, law_params, p = guess_parameters(prob, nodes) if start is None else start
         # Guessed law parameters are clipped to their bounds before the simulation (stagejax/_checks.py).
         law_params = clipped_law_params(prob, law_params, nodes)
         taus = tuple(np.asarray(self.method.point_taus(s)) for s in lay.segments)
