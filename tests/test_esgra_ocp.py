@@ -30,23 +30,18 @@ def test_brachistochrone_through_esgra(transcription):
     assert abs(float(resim.equality[3])) < 1e-3 and abs(float(resim.equality[4])) < 1e-3
 
 
-def test_goddard_converges_through_the_fallback():
+def test_goddard_in_lbf_converges_with_the_defaults():
     # Betts' Goddard rocket with thrust in lbf and the objective in feet, states scaled by h0, sqrt(g h0)
-    # and m0 (tests/helpers/goddard.py). Each cycle that lands a thrust node on its bound leaves the next
-    # cycle's first step tiny (twice the capped one); in cycle 126 no trial from there lowers F above
-    # round-off. Without the fallback the solve stops there (step_failed with Q = 8e-4, far above
-    # eps_Q); with it that cycle is retried along the projected gradient from its own step estimate and
-    # the solve converges.
+    # and m0 (tests/helpers/goddard.py), solved with ESGRA's defaults. Whether a cycle fails on the way
+    # (a thrust node landing on its bound leaves the next first step tiny) and the gradient fallback is
+    # used depends on the exact guess: from the Tsit5 forward simulation one cycle failed and the
+    # fallback rescued it; from the Dopri8 one that the guess and the re-simulation now share, none does.
+    # The fallback itself is tested on HS43 in tests/test_esgra.py.
     problem = goddard_problem(0.5 * T_MAX, 40.0, state_scale=[H0, math.sqrt(G * H0), M0])
     transcription = sj.HermiteSimpson(segments=40)
     sol = sj.solve(problem, transcription, sj.ESGRA())
     assert sol.success, sol.result.summary
-    assert int(sol.result.fallbacks) >= 1
     # 2 ft (1e-4 relative): the thrust is bang-singular-bang and its switches fall between the nodes of
     # a 40-segment mesh without a singular-arc constraint, which limits the transcription to first order
     # in the segment length (about 1 s of a 40 s flight); the solver's own error at eps_Q is far smaller.
     assert -float(sol.result.objective) == pytest.approx(H_FINAL_OPT, abs=2.0)
-    without = sj.solve(problem, transcription, sj.ESGRA(fallback=None))
-    assert not without.success
-    assert without.status == sj.Status.step_failed
-    assert float(without.result.Q) > 1e3 * without.result.eps_q
