@@ -58,11 +58,14 @@ __all__ = [
 ]
 
 ENV = "STAGEJAX_CACHE_DIR"
+# STAGEJAX_XLA_CACHE=off keeps the stored programs but leaves JAX's executable cache off in this process
+# (the test suite's own process does so; see tests/conftest.py).
+XLA_ENV = "STAGEJAX_XLA_CACHE"
 # Libraries whose code may appear in a fingerprinted structure: their versions enter the key.
 _LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "lineax", "optimistix", "numpy")
 _TRUSTED = ("stagejax", *_LIBRARIES, "builtins", "math", "functools", "operator", "jaxtyping", "ml_dtypes")
 # Programs kept in memory per process (each holds a loaded XLA executable).
-_MEMORY_SIZE = 32
+_MEMORY_SIZE = 8
 # Stored programs kept on disk: the oldest (by last use) go beyond this many. Each source change of
 # stagejax or library upgrade makes new keys, so old entries would otherwise pile up.
 _STORED_PROGRAMS = 200
@@ -118,7 +121,7 @@ def enable_cache() -> Path | None:
         except OSError as err:
             _warn_once("dir", f"{path} is not writable ({err}); running without the cache.")
             return None
-        if not jax.config.jax_compilation_cache_dir:
+        if not jax.config.jax_compilation_cache_dir and os.environ.get(XLA_ENV, "").lower() != "off":
             jax.config.update("jax_compilation_cache_dir", str(path / "xla"))
             # Every program is kept, however quick its compile: a stored program whose executable were
             # missing would be compiled again on every run, and loading beats even a short compile.

@@ -18,5 +18,10 @@ jax.config.update("jax_enable_x64", True)
 
 from stagejax import _cache  # noqa: E402
 
-# The jitted helpers of the tests compile through JAX's cache too, not only stagejax's own programs.
+# The suite's own process keeps the stored programs (no tracing of a program it met before) but writes
+# no XLA executables: serialising one aborted this long-lived process (in
+# test_sweeps::test_sensitivities_against_finite_differences, after some 350 tests; alone it passes).
+# The notebook kernels and the command-line subprocesses use both layers (tests/test_cache.py checks them).
+os.environ[_cache.XLA_ENV] = "off"
 _cache.enable_cache()
+os.environ.pop(_cache.XLA_ENV)
