@@ -5,8 +5,7 @@ process, so every measurement runs in its own subprocess:
 
 * baseline: import jax and stagejax only (the floor every run pays);
 * solve: transcribe, guess, compile and run one solve (the peak is usually the XLA compilation);
-* sweep: 64 cases (8 x 8 of stage-2 ms0, r) through `stagejax.sweep` or `stagejax.sweeps.sweep` when that
-  entry point exists (it is being built); otherwise the line says "sweep not available".
+* sweep: 64 cases (8 x 8 of stage-2 ms0, r) through `stagejax.sweep_vlm1`.
 
 Run:  python benchmarks/memory.py --scenario 1 --segments 10
 """
@@ -29,21 +28,6 @@ def _peak_mib() -> float:
     return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
 
 
-def _find_sweep():
-    import importlib
-
-    import stagejax
-
-    fn = getattr(stagejax, "sweep", None)
-    if fn is None:
-        try:
-            module = importlib.import_module("stagejax.sweep")
-            fn = getattr(module, "sweep", module)
-        except ImportError:
-            fn = getattr(importlib.import_module("stagejax.sweeps"), "sweep", None)
-    return fn if callable(fn) else None
-
-
 def child(kind: str, scenario: str, transcription: str, segments: int, cpus: int = 2) -> dict:
     """The measurement itself (runs inside the subprocess)."""
     sys.path.insert(0, HERE)
@@ -61,32 +45,23 @@ def child(kind: str, scenario: str, transcription: str, segments: int, cpus: int
         result, times = vlm1_solve.time_solves(prep, 1)
         out["payload_kg"] = vlm1_solve.summarize(prep, result, times)["payload_kg"]
     elif kind == "sweep":
-        sweep = _find_sweep()
-        if sweep is None:
-            out["available"] = False
-        else:
-            # 64 technology levels: 8 x 8 of stage-2 ms0 and r, through stagejax.sweeps.sweep's
-            # signature of today (scenario, grid, transcription, segments, batch, out, ...). A change of
-            # that signature is reported as an error, not hidden.
-            import numpy as np
+        # 64 technology levels: 8 x 8 of stage-2 ms0 and r.
+        import numpy as np
 
-            out["available"] = True
-            grid = {"ms02": np.linspace(300.0, 460.0, 8), "r2": np.linspace(0.11, 0.16, 8)}
-            try:
-                result = sweep(
-                    scenario,
-                    grid,
-                    transcription=transcription,
-                    segments=segments,
-                    batch=32,
-                    out=None,
-                    progress=False,
-                    figures=False,
-                )
-                out["cases"] = 64
-                out["result"] = type(result).__name__
-            except TypeError as err:
-                out["error"] = f"stagejax.sweep signature differs from the hook: {err}"
+        from stagejax.scenarios import sweep_vlm1
+
+        grid = {"ms02": np.linspace(300.0, 460.0, 8), "r2": np.linspace(0.11, 0.16, 8)}
+        sweep_vlm1(
+            scenario,
+            grid,
+            transcription=transcription,
+            segments=segments,
+            batch=32,
+            out=None,
+            progress=False,
+            figures=False,
+        )
+        out["cases"] = 64
     out["peak_mib"] = _peak_mib()
     return out
 

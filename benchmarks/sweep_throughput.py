@@ -23,10 +23,8 @@ import numpy as np
 
 import stagejax  # noqa: F401  (float64)
 from stagejax.nlp import ESGRA
-from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
-from stagejax.sweeps._engine import compile_batch, compile_case, stack_values
-from stagejax.sweeps._values import VehicleValues, find_vehicle, values_for
-from stagejax.transcription import transcribe
+from stagejax.scenarios import vlm1_family
+from stagejax.sweeps import compile_batch, compile_case
 
 
 def main(argv=None):
@@ -54,18 +52,18 @@ def main(argv=None):
     print(f"devices: {jax.devices()}; VLM-1 scenario {args.scenario}, {args.segments} segments per phase")
 
     t = time.perf_counter()
-    tp = transcribe(vlm1_problem(args.scenario), vlm1_transcription("collocation", args.segments))
-    guess = tp.guess()
+    family = vlm1_family(args.scenario, "collocation", args.segments)
+    guess = family.base().guess()
     print(f"transcribe + guess: {time.perf_counter() - t:.1f} s")
-    base = VehicleValues.of(find_vehicle(tp))
-    run_case, compile_single = compile_case(tp, base, guess, solver)
+    names = ("r2", "ms02")
+    nominal_row = np.array([family.nominal()[n] for n in names])
+    run_case, compile_single = compile_case(family, names, nominal_row, guess, solver)
     print(f"compile, single case: {compile_single:.1f} s")
-    nominal = run_case(base, guess)
+    nominal = run_case(nominal_row, guess)
     jax.block_until_ready(nominal.z)
     z_start = nominal.z
 
     rng = np.random.default_rng(args.seed)
-    names = ("r2", "ms02")
     rows = []
     print(
         f"{'B':>5} {'compile_s':>10} {'vmap_s':>8} {'loop_s':>8} {'vmap/s':>8} {'loop/s':>8} {'ratio':>6} "
@@ -73,14 +71,13 @@ def main(argv=None):
     )
     for size in sizes:
         cases = np.column_stack([rng.uniform(0.126, 0.146, size), rng.uniform(343.0, 423.0, size)])
-        values = stack_values([values_for(base, names, jnp.asarray(c)) for c in cases])
+        values = jnp.asarray(cases)
         z0 = jnp.tile(z_start, (size, 1))
-        run_batch, compile_s = compile_batch(tp, values, z0, batch_solver)
-        singles = [values_for(base, names, jnp.asarray(c)) for c in cases]
+        run_batch, compile_s = compile_batch(family, names, values, z0, batch_solver)
 
-        def run_loop(singles=singles):
-            for v in singles:
-                jax.block_until_ready(run_case(v, z_start).z)
+        def run_loop(cases=cases):
+            for c in cases:
+                jax.block_until_ready(run_case(c, z_start).z)
 
         batched = run_batch(values, z0)
         jax.block_until_ready(batched.z)

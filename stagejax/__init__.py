@@ -43,7 +43,8 @@ from .problem import Linear as Linear  # noqa: E402
 from .problem import Parameter as Parameter  # noqa: E402
 from .problem import Phase as Phase  # noqa: E402
 from .problem import Problem as Problem  # noqa: E402
-from .sweeps import payload_sensitivities as payload_sensitivities  # noqa: E402
+from .scenarios import payload_sensitivities as payload_sensitivities  # noqa: E402
+from .scenarios import sweep_vlm1 as sweep_vlm1  # noqa: E402
 from .sweeps import sweep as sweep  # noqa: E402
 from .transcription import HermiteSimpson as HermiteSimpson  # noqa: E402
 from .transcription import MultipleShooting as MultipleShooting  # noqa: E402

@@ -105,7 +105,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_common(rep)
     rep.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results)")
 
-    from .sweeps._cli import add_sweep_subparser
+    from ._sweep_cli import add_sweep_subparser
 
     add_sweep_subparser(sub)
     return parser

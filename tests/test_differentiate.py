@@ -19,9 +19,9 @@ import pytest
 
 from stagejax._differentiate import solve_transcribed
 from stagejax.nlp import ESGRA
+from stagejax.scenarios._vehicle_values import VehicleValues, find_vehicle, set_vehicle_values
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
-from stagejax.sweeps._sensitivity import payload_gradient
-from stagejax.sweeps._values import VehicleValues, find_vehicle, set_vehicle_values
+from stagejax.scenarios.vlm1_sweep import payload_gradient
 from stagejax.transcription import transcribe
 
 SEGMENTS = 4

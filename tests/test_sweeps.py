@@ -1,5 +1,6 @@
-"""Tests of stagejax.sweeps: the sweep table, resume, vmap vs loop, sensitivities vs finite differences,
-sharding over two (forced host) devices, the optax design loop against a sweep, and the CLI parsing.
+"""Tests of stagejax.sweeps and the VLM-1 family: the sweep table, resume, vmap vs loop, sensitivities vs
+finite differences, sharding over two (forced host) devices, the optax design loop against a sweep, the
+CLI parsing, and a sweep of a problem that is not VLM-1 against its analytic optimum.
 
 All solves use the VLM-1 scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
 4-segment Hermite-Simpson mesh, so that one compile of the single-case function and one of the batched
@@ -18,29 +19,29 @@ import sys
 import textwrap
 import types
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import stagejax as sj
+from stagejax._sweep_cli import add_sweep_subparser, parse_axis
 from stagejax.nlp import ESGRA, Status
 from stagejax.physics.vehicle import Vehicle
-from stagejax.scenarios.vehicle_data import load_vehicle_data
-from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
-from stagejax.sweeps import columns, payload_sensitivities, set_vehicle_values, sweep
-from stagejax.sweeps._cli import add_sweep_subparser, parse_axis
-from stagejax.sweeps._design import optimize_propellant_scale, sweep_optimum
-from stagejax.sweeps._engine import compile_case
-from stagejax.sweeps._sweep import full_factorial, sweep_key
-from stagejax.sweeps._values import (
+from stagejax.scenarios._vehicle_values import (
     VehicleValues,
     find_vehicle,
-    named_derivatives,
     nominal_value,
     parse_name,
+    set_vehicle_values,
     values_for,
 )
-from stagejax.transcription import transcribe
+from stagejax.scenarios.textbook import brachistochrone as B
+from stagejax.scenarios.vlm1_design import optimize_propellant_scale, sweep_optimum
+from stagejax.scenarios.vlm1_sweep import VLM1Family, payload_sensitivities, sweep_vlm1, vlm1_family
+from stagejax.sweeps import compile_case, full_factorial
+from stagejax.sweeps._sweep import sweep_key
 
 SCENARIO = "2"
 SEGMENTS = 4
@@ -57,13 +58,18 @@ DESIGN_STEPS = 12
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    result = sweep(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False)
+    result = sweep_vlm1(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False)
     return out, result
 
 
 @pytest.fixture(scope="module")
-def tp():
-    return transcribe(vlm1_problem(SCENARIO), vlm1_transcription("collocation", SEGMENTS))
+def family():
+    return vlm1_family(SCENARIO, "collocation", SEGMENTS)
+
+
+@pytest.fixture(scope="module")
+def tp(family):
+    return family.base()
 
 
 def _nominal_index(result):
@@ -125,11 +131,16 @@ def test_cli_parsing():
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="unknown sweep parameter"):
-        sweep(SCENARIO, {"mass2": [1.0]}, segments=SEGMENTS)
+        sweep_vlm1(SCENARIO, {"mass2": [1.0]}, segments=SEGMENTS)
     with pytest.raises(ValueError, match="empty"):
-        sweep(SCENARIO, {}, segments=SEGMENTS)
+        sweep_vlm1(SCENARIO, {}, segments=SEGMENTS)
     with pytest.raises(ValueError, match="warm_start"):
-        sweep(SCENARIO, {"r2": [0.13]}, segments=SEGMENTS, warm_start="neighbour")
+        sweep_vlm1(SCENARIO, {"r2": [0.13]}, segments=SEGMENTS, warm_start="neighbour")
+    # A builder function needs its nominal values; the names of the grid must be among them.
+    with pytest.raises(ValueError, match="nominal"):
+        sj.sweep(lambda v: None, {"g": [9.0]})
+    with pytest.raises(ValueError, match="unknown sweep parameter 'h'"):
+        sj.sweep(lambda v: None, {"h": [9.0]}, nominal={"g": 9.8})
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -143,7 +154,7 @@ def test_sweep_table(swept):
     csv_path = next(p for p in result.files if p.suffix == ".csv")
     with open(csv_path) as f:
         rows = list(csv.reader(f))
-    assert rows[0] == columns(tuple(GRID))
+    assert rows[0] == list(result.columns)
     assert rows[0][1:3] == ["r2", "ms02"] and "dpayload_dr2" in rows[0] and "dpayload_dms02" in rows[0]
     for required in (
         "payload_kg",
@@ -155,6 +166,10 @@ def test_sweep_table(swept):
         "altitude_err_m",
         "speed_err_m_s",
         "inclination_err_deg",
+        "objective",
+        "dobjective_dr2",
+        "P",
+        "Q",
     ):
         assert required in rows[0]
     assert len(rows) == n + 1
@@ -187,16 +202,16 @@ def test_nominal_point_reproduces_single_solve(swept):
     # The base solve is the single jitted solve from the default guess; the grid's nominal case is the
     # vmapped solve warm-started at its optimum. Both stop at Q <= 1e-10, which moves the payload by far
     # less than the 0.1 kg asked for.
-    assert abs(result.table["payload_kg"][i] - result.nominal_payload_kg) < 0.1
+    assert abs(result.table["payload_kg"][i] - result.nominal["payload_kg"]) < 0.1
 
 
 @pytest.mark.slow
-def test_resume_recomputes_nothing(swept):
+def test_resume_recomputes_nothing(swept, family):
     out, result = swept
     log = out / "checkpoints" / result.key / "computed.log"
     before = log.read_text().split()
     assert sorted(before) == ["0", "1"]
-    again = sweep(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False, figures=False)
+    again = sweep_vlm1(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False, figures=False)
     assert again.key == result.key
     assert again.computed_batches == ()
     assert log.read_text().split() == before  # no batch solved, by the log of computed batch ids
@@ -205,12 +220,12 @@ def test_resume_recomputes_nothing(swept):
     # Other arguments, other key: nothing is reused across configurations.
     other = {"r2": GRID["r2"], "ms02": [383.0, 434.0]}
     names, axes, _ = full_factorial(other)
-    assert (
-        sweep_key(
-            SCENARIO, "collocation", SEGMENTS, names, axes, BATCH, "nominal", load_vehicle_data(), ESGRA()
-        )
-        != result.key
-    )
+    assert sweep_key(family, names, axes, BATCH, "nominal", ESGRA()) != result.key
+    # The same grid over another mesh is another family, so another key.
+    names, axes, _ = full_factorial(GRID)
+    assert sweep_key(family, names, axes, BATCH, "nominal", ESGRA()) == result.key
+    coarser = vlm1_family(SCENARIO, "collocation", SEGMENTS - 1)
+    assert sweep_key(coarser, names, axes, BATCH, "nominal", ESGRA()) != result.key
 
 
 @pytest.mark.slow
@@ -222,47 +237,49 @@ def test_interrupted_sweep_resumes_missing_batch(swept, tmp_path):
     for name in ("base.npz", "batch_00000.npz"):
         (folder / name).write_bytes((source / name).read_bytes())  # batch 1 "lost" in the interruption
     (folder / "batch_00001.npz.123.tmp").write_bytes(b"half-written")
-    again = sweep(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=tmp_path, progress=False, figures=False)
+    again = sweep_vlm1(
+        SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=tmp_path, progress=False, figures=False
+    )
     assert again.computed_batches == (1,)
     assert (folder / "computed.log").read_text().split() == ["1"]
     np.testing.assert_allclose(again.table["payload_kg"], result.table["payload_kg"], rtol=0, atol=1e-9)
 
 
 @pytest.mark.slow
-def test_batch_equals_loop_of_single_solves(swept, tp):
+def test_batch_equals_loop_of_single_solves(swept, family):
     out, result = swept
-    base = VehicleValues.of(find_vehicle(tp))
     z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
-    run, _ = compile_case(tp, base, z0, ESGRA())
+    run, _ = compile_case(family, result.names, result.values[0], z0, ESGRA())
     for i, row in enumerate(result.values):
-        r = run(values_for(base, result.names, jnp.asarray(row)), z0)
+        r = run(row, z0)
         assert int(r.status) == result.status_codes[i]
         assert int(r.cycles) == result.table["cycles"][i]
         # Same arithmetic, batched or not: agreement to round-off, well inside the solver tolerance.
-        assert abs(float(r.payload_kg) - result.table["payload_kg"][i]) < 1e-6
+        assert abs(float(r.outputs["payload_kg"]) - result.table["payload_kg"][i]) < 1e-6
         np.testing.assert_allclose(np.asarray(r.z), result.z[i], rtol=0, atol=1e-8)
 
 
 @pytest.mark.slow
-def test_sensitivities_against_finite_differences(swept, tp):
+def test_sensitivities_against_finite_differences(swept, family, tp):
     out, result = swept
     base = VehicleValues.of(find_vehicle(tp))
     z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
+    names = ("ms01", "ms02", "r1", "r2")
+    row0 = np.array([nominal_value(base, n) for n in names])
     # The re-solves stop at eps_q = 1e-8 (the single VLM-1 runs' tolerance; payload to ~1e-6 kg): the
     # r2 + 0.002 case at 4 segments sits where the Jacobian jumps (a kink of the piecewise model: Q
     # alternates between 5e-9 and 1.5e-7 at points 1e-12 apart in f) and cannot reach the sweep's 1e-10.
-    run, _ = compile_case(tp, base, z0, ESGRA(eps_q=1e-8))
-    nominal = run(base, z0)
-    names = ("ms01", "ms02", "r1", "r2")
+    run, _ = compile_case(family, names, row0, z0, ESGRA(eps_q=1e-8))
+    nominal = run(row0, z0)
     steps = {"ms01": 20.0, "ms02": 20.0, "r1": 0.002, "r2": 0.002}
 
-    envelope = np.asarray(named_derivatives(base, nominal.dpayload, names))
+    envelope = np.array([float(nominal.outputs[f"dpayload_d{n}"]) for n in names])
     for j, name in enumerate(names):
-        v0, h = nominal_value(base, name), steps[name]
-        plus = run(values_for(base, (name,), jnp.array([v0 + h])), nominal.z)
-        minus = run(values_for(base, (name,), jnp.array([v0 - h])), nominal.z)
+        h = np.eye(len(names))[j] * steps[name]
+        plus = run(row0 + h, nominal.z)
+        minus = run(row0 - h, nominal.z)
         assert bool(plus.success) and bool(minus.success)
-        fd = (float(plus.payload_kg) - float(minus.payload_kg)) / (2 * h)
+        fd = (float(plus.outputs["payload_kg"]) - float(minus.outputs["payload_kg"])) / (2 * steps[name])
         # Central differences: truncation O(h^2 P''') and solver noise (payload to ~1e-6 kg over a change
         # of several kg) are both far below the 2 % asked for.
         assert abs(envelope[j] - fd) <= 0.02 * abs(fd), (name, envelope[j], fd)
@@ -284,35 +301,27 @@ _SHARDED = textwrap.dedent(
     import jax, jax.numpy as jnp
     import stagejax
     from stagejax.nlp import ESGRA
-    from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
-    from stagejax.sweeps._engine import solve_batch
-    from stagejax.sweeps._values import VehicleValues
-    from stagejax.transcription import transcribe
+    from stagejax.scenarios.vlm1_sweep import vlm1_family
+    from stagejax.sweeps import solve_batch
 
     assert len(jax.devices()) == 2, jax.devices()
     inputs = np.load(sys.argv[1])
-    tp = transcribe(vlm1_problem("{scenario}"), vlm1_transcription("collocation", {segments}))
-    values = VehicleValues(*(jnp.asarray(inputs[k]) for k in ("ms0", "r", "isp", "thrust_vac", "mp_ref")))
-    r = solve_batch(tp, values, jnp.asarray(inputs["z0"]), ESGRA(), shard=True)
+    family = vlm1_family("{scenario}", "collocation", {segments})
+    names = tuple(str(n) for n in inputs["names"])
+    r = solve_batch(family, names, inputs["rows"], inputs["z0"], ESGRA(), shard=True)
     devices = {{d.id for d in r.z.sharding.device_set}}
-    np.savez(sys.argv[2], z=np.asarray(r.z), payload=np.asarray(r.payload_kg), status=np.asarray(r.status),
-             devices=np.asarray(sorted(devices)))
+    np.savez(sys.argv[2], z=np.asarray(r.z), payload=np.asarray(r.outputs["payload_kg"]),
+             status=np.asarray(r.status), devices=np.asarray(sorted(devices)))
     """
 )
 
 
 @pytest.mark.slow
-def test_sharded_batch_equals_unsharded(swept, tp, tmp_path):
+def test_sharded_batch_equals_unsharded(swept, tmp_path):
     out, result = swept
-    base = VehicleValues.of(find_vehicle(tp))
     rows = result.values[:BATCH]
-    values = [values_for(base, result.names, jnp.asarray(row)) for row in rows]
     z0 = np.tile(np.load(out / "checkpoints" / result.key / "base.npz")["z"], (BATCH, 1))
-    arrays = {
-        k: np.stack([np.asarray(getattr(v, k)) for v in values])
-        for k in ("ms0", "r", "isp", "thrust_vac", "mp_ref")
-    }
-    np.savez(tmp_path / "inputs.npz", z0=z0, **arrays)
+    np.savez(tmp_path / "inputs.npz", z0=z0, rows=rows, names=np.asarray(result.names))
     script = tmp_path / "sharded.py"
     script.write_text(_SHARDED.format(scenario=SCENARIO, segments=SEGMENTS))
     env = dict(
@@ -342,7 +351,7 @@ def test_optax_design_against_sweep(swept):
     out, result = swept
     z_nominal = np.load(out / "checkpoints" / result.key / "base.npz")["z"]
     scales = np.array(DESIGN_SCALES)
-    curve = sweep(
+    curve = sweep_vlm1(
         SCENARIO, {"mp12_scale": scales}, segments=SEGMENTS, batch=BATCH, warm_start=z_nominal, progress=False
     )
     assert curve.converged.all(), curve.table["status"]
@@ -389,11 +398,32 @@ def test_figures_draw_contours_and_mark_failures(tmp_path, monkeypatch, failed):
         axes=axes,
         names=("r2", "ms02"),
         shape=(3, 3),
-        scenario="2",
+        label="VLM-1 scenario 2",
         converged=converged,
         table={"payload_kg": payload.ravel(), "split": np.full(9, 0.2)},
     )
-    paths = sweep_figures(result, tmp_path / "fake")
+    family = VLM1Family.__new__(VLM1Family)  # its figure choices need no problem
+    paths = sweep_figures(result, tmp_path / "fake", family.figure_columns(), family.axis_label)
     assert [p.name for p in paths] == ["fake_payload.png", "fake_split.png"]
     assert len(calls) == 2
     assert calls[0].ravel().tolist() == [i in failed for i in range(9)]
+
+
+def test_generic_sweep_against_the_analytic_brachistochrone():
+    # Not VLM-1: a builder function that changes g in a transcribed brachistochrone. Time scales as
+    # 1/sqrt(g) for fixed end points, so t* sqrt(g) is one constant over the grid (the mesh error too is
+    # scale-free) and dt*/dg = -t*/(2 g) exactly; the envelope-theorem column must give that derivative.
+    tp0 = sj.transcribe(B.brachistochrone_problem(), sj.HermiteSimpson(segments=10))
+
+    def build(v):
+        return eqx.tree_at(lambda tp: tp.problem.phases[0].dynamics.g, tp0, v["g"])
+
+    grid = {"g": [9.0, B.G, 11.0]}
+    result = sj.sweep(build, grid, nominal={"g": B.G}, warm_start="guess", progress=False)
+    assert result.converged.all(), result.table["status"]
+    g, t = result.table["g"], result.table["objective"]
+    # The solves stop at Q <= 1e-10: the optimal time is then good to ~1e-9 relative.
+    np.testing.assert_allclose(t * np.sqrt(g), t[1] * np.sqrt(g[1]), rtol=1e-8)
+    np.testing.assert_allclose(t[1], B.PUBLISHED_TIME, atol=1e-3)  # the 10-segment mesh
+    np.testing.assert_allclose(result.table["dobjective_dg"], -t / (2 * g), rtol=1e-5)
+    assert result.columns[:3] == ("case", "g", "objective")

@@ -1,19 +1,19 @@
-"""stagejax.sweeps: vmapped technology-level sweeps (ms0, r, Isp, thrust), sensitivities and design loops.
+"""stagejax.sweeps: sweeps over the numbers of any problem family, with sensitivities.
 
-`sweep` solves a full-factorial grid of VLM-1 staging optimizations in batches with one jitted, vmapped
-ESGRA solve sharded over all JAX devices, with checkpoint/resume; `payload_sensitivities` gives
-d payload*/d theta of one solve from its multipliers (envelope theorem); `optimize_propellant_scale` is an
-optax design loop on that gradient.
+`sweep(builder, grid)` solves a full-factorial grid of one problem family (`AbstractFamily`, or a plain
+builder function with its nominal values) in batches with one jitted, vmapped ESGRA solve sharded over all
+JAX devices, with checkpoint/resume; every case reports d f*/d value of each swept name from its
+multipliers (envelope theorem, `lagrangian_gradient`). The VLM-1 family, its sweep and design loop live
+in `stagejax.scenarios` (`VLM1Family`, `sweep_vlm1`, `optimize_propellant_scale`).
 """
 
-from ._design import DesignResult as DesignResult
-from ._design import optimize_propellant_scale as optimize_propellant_scale
 from ._engine import CaseResult as CaseResult
+from ._engine import compile_batch as compile_batch
+from ._engine import compile_case as compile_case
 from ._engine import solve_batch as solve_batch
-from ._engine import solve_case as solve_case
-from ._sensitivity import payload_sensitivities as payload_sensitivities
+from ._family import AbstractFamily as AbstractFamily
+from ._family import FunctionFamily as FunctionFamily
+from ._sensitivity import lagrangian_gradient as lagrangian_gradient
 from ._sweep import SweepResult as SweepResult
-from ._sweep import columns as columns
+from ._sweep import full_factorial as full_factorial
 from ._sweep import sweep as sweep
-from ._values import VehicleValues as VehicleValues
-from ._values import set_vehicle_values as set_vehicle_values

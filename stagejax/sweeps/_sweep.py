@@ -1,15 +1,14 @@
-"""Technology-level sweeps of the VLM-1 staging optimization: full-factorial grids over ms0, r, Isp, thrust.
+"""Sweeps: full-factorial grids over the named parameters of a problem family, solved in vmapped batches.
 
-Every case is a full staging optimization (the scenario's free sizing, the trajectory and the payload),
-warm-started from the nominal optimum, solved in batches by one jitted, vmapped ESGRA solve whose batch
-axis is sharded over all JAX devices. Each finished batch is written atomically under the output folder,
-keyed by a hash of the arguments, so an interrupted sweep resumes where it stopped and a rerun with the
-same arguments recomputes nothing.
+Every case is a full optimization of the family's problem at the case's values, started from the nominal
+optimum (or a given point), solved in batches by one jitted, vmapped ESGRA solve whose batch axis is
+sharded over all JAX devices. Each finished batch is written atomically under the output folder, keyed by
+a hash of the arguments, so an interrupted sweep resumes where it stopped and a rerun with the same
+arguments recomputes nothing. Failed cases are kept and flagged, never dropped.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import itertools
@@ -17,21 +16,20 @@ import json
 import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ..nlp import ESGRA, Multipliers, Status
-from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
-from ..scenarios.vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_transcription
-from ..transcription import transcribe
-from ._engine import CaseResult, compile_batch, compile_case, gather, stack_values
-from ._values import VehicleValues, find_vehicle, named_derivatives, nominal_value, parse_name, values_for
+from .._cache import fingerprint
+from ..nlp import ESGRA, Status
+from ._engine import CaseResult, compile_batch, compile_case, gather
+from ._family import AbstractFamily, as_family
+from ._table import case_table, table_columns, write_tables
 
-_FORMAT = 1  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
+_FORMAT = 2  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
 WARM_STARTS = ("nominal", "guess")
 
 
@@ -40,30 +38,31 @@ class SweepResult:
     """A finished sweep.
 
     Attributes:
-        scenario, transcription, segments: the configuration.
+        label: the family's label.
         names: the grid parameter names, in grid order.
         axes: one array of values per name (the full factorial is their product, last name fastest).
         values: (N, len(names)) the parameter values of each case.
-        table: column name -> (N,) array; the CSV columns (see `COLUMNS`).
+        columns: the table's column names, in CSV order.
+        table: column name -> (N,) array (see `table_columns`).
         z: (N, n) the returned decision vectors.
         status_codes: (N,) `Status` codes.
-        nominal_payload_kg: payload of the base solve (NaN when the warm start was not the nominal optimum).
+        nominal: the nominal solve's objective and output columns (empty when the warm start was not
+            the nominal optimum).
         key: hash of the arguments (the checkpoint folder name).
         computed_batches: ids of the batches solved by this call (empty on a complete resume).
         files: paths written (CSV, NPZ, figures).
         compile_s, solve_s: compile time and the time spent solving batches in this call [s].
     """
 
-    scenario: str
-    transcription: str
-    segments: int
+    label: str
     names: tuple[str, ...]
     axes: tuple[np.ndarray, ...]
     values: np.ndarray
+    columns: tuple[str, ...]
     table: dict[str, np.ndarray]
     z: np.ndarray
     status_codes: np.ndarray
-    nominal_payload_kg: float
+    nominal: dict[str, float]
     key: str
     computed_batches: tuple[int, ...]
     files: tuple[Path, ...]
@@ -83,26 +82,6 @@ class SweepResult:
     def grid(self, column: str) -> np.ndarray:
         """A column reshaped to the grid (`shape`)."""
         return np.asarray(self.table[column]).reshape(self.shape)
-
-
-def columns(names: Sequence[str]) -> list[str]:
-    """The CSV columns of a sweep over `names`, in order."""
-    return [
-        "case",
-        *names,
-        "payload_kg",
-        "mp1_kg",
-        "mp2_kg",
-        "split",
-        "liftoff_kg",
-        *[f"dpayload_d{n}" for n in names],
-        "cycles",
-        "status",
-        "converged",
-        "altitude_err_m",
-        "speed_err_m_s",
-        "inclination_err_deg",
-    ]
 
 
 def full_factorial(
@@ -128,17 +107,19 @@ def full_factorial(
     return names, tuple(axes), cases
 
 
-def _data_fingerprint(data: VehicleData) -> str:
+def family_fingerprint(family: AbstractFamily) -> str:
+    """A hash of the family's structure, code and array values (part of the checkpoint key)."""
     h = hashlib.sha256()
-    for leaf in jax.tree_util.tree_leaves(data):
-        h.update(np.asarray(leaf, dtype=float).tobytes())
-    h.update(repr((data.phases, data.stage_burn_times)).encode())
+    structure = fingerprint("sweep_family", type(family).build, (family,), None)
+    # A family holding objects of unknown type gets no structural key; its repr is the best there is.
+    h.update((structure or repr(family)).encode())
+    for leaf in jax.tree_util.tree_leaves(family):
+        if eqx.is_array(leaf):
+            h.update(np.ascontiguousarray(np.asarray(leaf, dtype=float)).tobytes())
     return h.hexdigest()
 
 
-def sweep_key(
-    scenario, transcription, segments, names, axes, batch, warm_start, data: VehicleData, solver: ESGRA
-) -> str:
+def sweep_key(family: AbstractFamily, names, axes, batch, warm_start, solver: ESGRA) -> str:
     """Hash of everything a sweep's results depend on (the checkpoint folder name)."""
     if isinstance(warm_start, str):
         warm = warm_start
@@ -146,13 +127,10 @@ def sweep_key(
         warm = hashlib.sha256(np.ascontiguousarray(np.asarray(warm_start, dtype=float)).tobytes()).hexdigest()
     record = {
         "format": _FORMAT,
-        "scenario": scenario,
-        "transcription": transcription,
-        "segments": segments,
+        "family": family_fingerprint(family),
         "grid": {n: [float(v).hex() for v in a] for n, a in zip(names, axes, strict=True)},
         "batch": batch,
         "warm_start": warm,
-        "data": _data_fingerprint(data),
         "solver": repr(solver),
         "x64": bool(jax.config.jax_enable_x64),
     }
@@ -182,12 +160,12 @@ def _flatten_result(r: CaseResult) -> dict[str, np.ndarray]:
     out = {}
     for field in dataclasses.fields(r):
         value = getattr(r, field.name)
-        if isinstance(value, VehicleValues):
-            for sub in ("ms0", "r", "isp", "thrust_vac", "mp_ref"):
-                out[f"dpayload.{sub}"] = np.asarray(getattr(value, sub))
-        elif isinstance(value, Multipliers):
+        if field.name == "multipliers":
             for sub in ("eq", "ineq", "lower", "upper"):
                 out[f"multipliers.{sub}"] = np.asarray(getattr(value, sub))
+        elif field.name == "outputs":
+            for sub, v in value.items():
+                out[f"outputs.{sub}"] = np.asarray(v)
         else:
             out[field.name] = np.asarray(value)
     return out
@@ -204,121 +182,114 @@ def _progress(done: int, total: int, started: float, computed: int, stream=None)
     print(f"\rsweep: {done}/{total} cases, {rate_text}, ETA {eta_text}   ", end=end, file=stream, flush=True)
 
 
+def _base_solve(family, names, nominal_row, solver, folder, write):
+    stored = _load(folder / "base.npz") if folder is not None else None
+    seconds = 0.0
+    if stored is None:
+        guess = family.base().guess()
+        run, seconds = compile_case(family, names, nominal_row, guess, solver)
+        stored = {k: v for k, v in _flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
+        if write:
+            _write_atomic(folder / "base.npz", stored)
+        code = int(stored["status"])
+        if code != _converged():
+            print(
+                "sweep: warning: the nominal solve did not converge "
+                f"({Status._index_to_message[code]}); warm-starting from it anyway",
+                file=sys.stderr,
+            )
+    nominal = {"objective": float(stored["objective"])}
+    nominal.update(
+        {k.removeprefix("outputs."): float(v) for k, v in stored.items() if k.startswith("outputs.")}
+    )
+    return stored["z"], nominal, seconds
+
+
+def _converged() -> int:
+    return int(Status.converged._value)  # the integer code stored in the checkpoints
+
+
 def sweep(
-    scenario: str,
+    builder: AbstractFamily | Callable,
     grid: Mapping[str, Sequence[float]],
-    transcription: str = "collocation",
-    segments: int = SWEEP_SEGMENTS,
+    *,
+    nominal: Mapping[str, float] | None = None,
     batch: int = 32,
     out: str | os.PathLike | None = None,
+    stem: str = "sweep",
     warm_start: str | np.ndarray = "nominal",
-    data: VehicleData | None = None,
     solver: ESGRA | None = None,
     shard: bool = True,
     progress: bool = True,
     figures: bool = True,
 ) -> SweepResult:
-    """Full-factorial technology-level sweep of the VLM-1 staging optimization.
-
-    Every case is the scenario's full optimization (free sizing, trajectory, payload) with the vehicle's
-    array values replaced, so one jitted, vmapped solve serves all cases. Failed cases are kept and
-    flagged (status message, converged = False), never dropped.
+    """Full-factorial sweep of a problem family: one optimization per grid point, in vmapped batches.
 
     Arguments:
-        scenario: "nominal", "1" or "2" (see `stagejax.scenarios.vlm1.SCENARIOS`).
-        grid: parameter name -> values; names ms0<k> [kg], r<k> [-], isp<k> [s], thrust<k> [N],
-            mp_ref<k> [kg] (k the 1-based stage) or mp12_scale [-] (mp_ref of stages 1 and 2 together).
-            The cases are the full factorial, the last name varying fastest.
-        transcription: "collocation" (Hermite-Simpson) or "shooting".
-        segments: segments per phase.
+        builder: a problem family (`AbstractFamily`, e.g. `stagejax.scenarios.VLM1Family`) or a function
+            `values -> TranscribedProblem` taking a dict of every parameter (see `FunctionFamily`); the
+            problems must differ in numbers only (one structure).
+        grid: parameter name -> values. The cases are the full factorial, the last name varying fastest.
+        nominal: with a builder function: every parameter's nominal value (the warm start's point).
         batch: cases per vmapped solve (at most the number of cases, rounded up to a multiple of the
             device count; the last batch is padded with the nominal case, whose results are discarded).
         out: output folder for the CSV, NPZ, figures and the checkpoints (out/checkpoints/<key>/); None
             keeps everything in memory (no resume).
-        warm_start: "nominal" (solve the nominal case once from the default guess and start every case from
-            its optimum), "guess" (every case from the default guess) or an (n,) decision vector.
-        data: vehicle data (default the packaged vlm1.toml); the nominal point of the grid.
-        solver: ESGRA options (default `ESGRA()`: eps_q = 1e-10, tighter than single VLM-1 solves, so that
-            batched and single solves agree to 1e-6 kg; cases that stall at the round-off floor are flagged).
+        stem: file name stem of the tables and figures in `out` (the names are appended).
+        warm_start: "nominal" (solve the nominal problem once from its guess and start every case from
+            its optimum), "guess" (every case from the nominal problem's guess) or an (n,) decision vector.
+        solver: ESGRA options (default `ESGRA()`).
         shard: shard the batch axis over all JAX devices.
         progress: print a progress line (cases done, rate, ETA) to stderr.
-        figures: write the payload and propellant-split figures (2-D or 1-D grids) into `out`.
+        figures: write the family's figures (1-D and 2-D grids) into `out`.
 
     Returns:
-        SweepResult.
+        SweepResult; its table holds, per case, the values, the family's output columns, the objective
+        and its derivative with respect to each name, cycles, status and the final P and Q.
 
     Raises:
-        ValueError: for an unknown scenario, transcription, parameter name or warm start, a bad grid, a
-            batch below 1, or a warm-start vector of the wrong size.
+        ValueError: for an unknown parameter name or warm start, a bad grid, a batch below 1, a
+            warm-start vector of the wrong size, or a builder function without nominal values.
     """
-    data = load_vehicle_data() if data is None else data
+    family = as_family(builder, nominal)
     solver = ESGRA() if solver is None else solver
     if not isinstance(batch, int) or batch < 1:
         raise ValueError(f"sweep(batch={batch!r}) must be a positive integer.")
     names, axes, cases = full_factorial(grid)
-    n_stages = data.vehicle.n_stages
-    for name in names:
-        parse_name(name, n_stages)
+    family.check(names)
     if isinstance(warm_start, str) and warm_start not in WARM_STARTS:
         raise ValueError(f"sweep(warm_start={warm_start!r}): use one of {WARM_STARTS} or a decision vector.")
     n_dev = len(jax.devices()) if shard else 1
     # Never wider than the grid: a 3-case sweep in a batch of 32 would solve 29 padding cases.
     batch = min(batch, len(cases))
     batch = -(-batch // n_dev) * n_dev
-    tp = transcribe(vlm1_problem(scenario, data=data), vlm1_transcription(transcription, segments))
-    base = VehicleValues.of(find_vehicle(tp))
-    key = sweep_key(scenario, transcription, segments, names, axes, batch, warm_start, data, solver)
+    nominal_values = family.nominal()
+    nominal_row = np.array([nominal_values[n] for n in names], dtype=float)
+    key = sweep_key(family, names, axes, batch, warm_start, solver)
     folder = None if out is None else Path(out) / "checkpoints" / key
     # On several hosts (jax.distributed) every process computes the same gathered results; one writes.
     write = folder is not None and jax.process_index() == 0
     if write:
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / "arguments.json").write_text(
-            json.dumps(
-                {
-                    "scenario": scenario,
-                    "transcription": transcription,
-                    "segments": segments,
-                    "grid": {n: a.tolist() for n, a in zip(names, axes, strict=True)},
-                    "batch": batch,
-                    "warm_start": warm_start if isinstance(warm_start, str) else "vector",
-                },
-                indent=1,
-            )
-        )
+        arguments = {
+            "family": family.label,
+            "grid": {n: a.tolist() for n, a in zip(names, axes, strict=True)},
+            "batch": batch,
+            "warm_start": warm_start if isinstance(warm_start, str) else "vector",
+        }
+        (folder / "arguments.json").write_text(json.dumps(arguments, indent=1))
 
     compile_s = 0.0
-    nominal_payload = float("nan")
+    nominal_record: dict[str, float] = {}
     if isinstance(warm_start, str) and warm_start == "nominal":
-        stored = _load(folder / "base.npz") if folder is not None else None
-        if stored is None:
-            guess = tp.guess()
-            run_case, seconds = compile_case(tp, base, guess, solver)
-            compile_s += seconds
-            r = run_case(base, guess)
-            stored = {
-                "z": np.asarray(r.z),
-                "payload_kg": np.asarray(r.payload_kg),
-                "status": np.asarray(r.status),
-            }
-            if write:
-                _write_atomic(folder / "base.npz", stored)
-            if not bool(stored["status"] == int(Status.converged._value)):
-                print(
-                    "sweep: warning: the nominal solve did not converge "
-                    f"({Status._index_to_message[int(stored['status'])]}); warm-starting from it anyway",
-                    file=sys.stderr,
-                )
-        z_start = stored["z"]
-        nominal_payload = float(stored["payload_kg"])
+        z_start, nominal_record, compile_s = _base_solve(family, names, nominal_row, solver, folder, write)
     elif isinstance(warm_start, str):
-        z_start = np.asarray(tp.guess())
+        z_start = np.asarray(family.base().guess())
     else:
         z_start = np.asarray(warm_start, dtype=float)
-        if z_start.shape != (tp.layout.size,):
-            raise ValueError(
-                f"sweep(warm_start=...) must have shape ({tp.layout.size},); got {z_start.shape}."
-            )
+        n = family.base().layout.size
+        if z_start.shape != (n,):
+            raise ValueError(f"sweep(warm_start=...) must have shape ({n},); got {z_start.shape}.")
 
     n_cases = cases.shape[0]
     n_batches = -(-n_cases // batch)
@@ -334,17 +305,16 @@ def sweep(
         _progress(done, n_cases, started, 0)
     computed, solve_s = [], 0.0
     run = None
+    z0 = np.tile(z_start, (batch, 1))
     for b in todo:
         rows = cases[b * batch : (b + 1) * batch]
         k = rows.shape[0]
-        padded = np.concatenate([rows, np.tile([[nominal_value(base, n) for n in names]], (batch - k, 1))])
-        values = stack_values([values_for(base, names, jnp.asarray(row)) for row in padded])
-        z0 = jnp.tile(jnp.asarray(z_start), (batch, 1))
+        padded = np.concatenate([rows, np.tile(nominal_row, (batch - k, 1))])
         if run is None:
-            run, seconds = compile_batch(tp, values, z0, solver, shard=shard)
+            run, seconds = compile_batch(family, names, padded, z0, solver, shard=shard)
             compile_s += seconds
         t = time.perf_counter()
-        r = run(values, z0)
+        r = run(padded, z0)
         arrays = {k2: v[:k] for k2, v in _flatten_result(gather(r)).items()}
         solve_s += time.perf_counter() - t
         arrays["values"] = rows
@@ -359,19 +329,17 @@ def sweep(
             _progress(done, n_cases, started, done - done_before)
 
     merged = {k2: np.concatenate([r[k2] for r in results]) for k2 in results[0]}
-    table = _table(names, cases, merged, base)
-    files: list[Path] = []
+    table = case_table(names, cases, merged)
     result = SweepResult(
-        scenario=scenario,
-        transcription=transcription,
-        segments=segments,
+        label=family.label,
         names=names,
         axes=axes,
         values=cases,
+        columns=tuple(table_columns(names, merged)),
         table=table,
         z=merged["z"],
         status_codes=merged["status"].astype(int),
-        nominal_payload_kg=nominal_payload,
+        nominal=nominal_record,
         key=key,
         computed_batches=tuple(computed),
         files=(),
@@ -379,71 +347,11 @@ def sweep(
         solve_s=solve_s,
     )
     if out is not None and jax.process_index() == 0:
-        stem = Path(out) / f"sweep_{scenario}_{'_'.join(names)}"
-        files += write_tables(result, stem)
+        path = Path(out) / f"{stem}_{'_'.join(names)}"
+        files = write_tables(result, path, _write_atomic)
         if figures:
             from ._figures import sweep_figures
 
-            files += sweep_figures(result, stem)
+            files += sweep_figures(result, path, family.figure_columns(), family.axis_label)
         result = dataclasses.replace(result, files=tuple(files))
     return result
-
-
-def _table(names, cases, merged, base) -> dict[str, np.ndarray]:
-    grads = VehicleValues(*(merged[f"dpayload.{f}"] for f in ("ms0", "r", "isp", "thrust_vac", "mp_ref")))
-    d = np.asarray(named_derivatives(base, grads, names))
-    mp = merged["mp_kg"]
-    codes = merged["status"].astype(int)
-    table: dict[str, np.ndarray] = {"case": np.arange(cases.shape[0])}
-    for j, name in enumerate(names):
-        table[name] = cases[:, j]
-    table["payload_kg"] = merged["payload_kg"]
-    table["mp1_kg"] = mp[:, 0]
-    table["mp2_kg"] = mp[:, 1]
-    table["split"] = mp[:, 1] / (mp[:, 0] + mp[:, 1])
-    table["liftoff_kg"] = merged["liftoff_kg"]
-    for j, name in enumerate(names):
-        table[f"dpayload_d{name}"] = d[:, j]
-    table["cycles"] = merged["cycles"].astype(int)
-    table["status"] = np.array([Status._index_to_message[int(c)] for c in codes], dtype=object)
-    table["converged"] = codes == int(Status.converged._value)
-    table["altitude_err_m"] = merged["altitude_err_m"]
-    table["speed_err_m_s"] = merged["speed_err_m_s"]
-    table["inclination_err_deg"] = merged["inclination_err_deg"]
-    return table
-
-
-def write_tables(result: SweepResult, stem: Path) -> list[Path]:
-    """Write the sweep table as `stem`.csv (one row per case) and `stem`.npz (columns, z, axes)."""
-    stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    cols = columns(result.names)
-    csv_path = stem.with_suffix(".csv")
-    tmp = csv_path.with_name(csv_path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(cols)
-        for i in range(result.values.shape[0]):
-            row = []
-            for c in cols:
-                v = result.table[c][i]
-                if isinstance(v, (bool, np.bool_)):
-                    row.append(str(bool(v)))
-                elif isinstance(v, (int, np.integer)):
-                    row.append(int(v))
-                elif isinstance(v, (float, np.floating)):
-                    row.append(repr(float(v)))
-                else:
-                    row.append(v)
-            writer.writerow(row)
-    os.replace(tmp, csv_path)
-    npz_path = stem.with_suffix(".npz")
-    arrays = {c: np.asarray(result.table[c]) for c in cols if c != "status"}
-    arrays["status"] = np.asarray(result.table["status"], dtype=str)
-    arrays["status_code"] = result.status_codes
-    arrays["z"] = result.z
-    arrays["names"] = np.asarray(result.names)
-    for name, axis in zip(result.names, result.axes, strict=True):
-        arrays[f"axis_{name}"] = axis
-    _write_atomic(npz_path, arrays)
-    return [csv_path, npz_path]

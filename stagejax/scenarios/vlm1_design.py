@@ -1,4 +1,4 @@
-"""Differentiable vehicle design: an optax loop over the propellant load using the envelope-theorem gradient.
+"""VLM-1 vehicle design: an optax loop over the propellant load using the envelope-theorem gradient.
 
 Design variable: s = mp12_scale, the factor on the reference propellant of stages 1 and 2 together (both
 motors stretched alike; thrust and Isp unchanged, so burn times grow with s). Each evaluation is a full
@@ -26,11 +26,11 @@ import numpy as np
 import optax
 
 from ..nlp import ESGRA, Status
-from ..scenarios.vehicle_data import VehicleData, load_vehicle_data
-from ..scenarios.vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_transcription
-from ..transcription import transcribe
-from ._engine import compile_case
-from ._values import SCALE_NAME, VehicleValues, find_vehicle, named_derivatives, values_for
+from ..sweeps import compile_case
+from ._vehicle_values import SCALE_NAME, VehicleValues, find_vehicle
+from .vehicle_data import VehicleData
+from .vlm1 import SWEEP_SEGMENTS
+from .vlm1_sweep import vlm1_family
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,14 +56,15 @@ OBJECTIVES = ("payload_fraction", "payload_per_propellant")
 
 
 def merit_and_gradient(result, base: VehicleValues, scale: float, objective: str = "payload_fraction"):
-    """(G, dG/ds) of one solved case (a CaseResult without a batch axis), see the module docstring."""
-    P = float(result.payload_kg)
-    dP = float(named_derivatives(base, result.dpayload, (SCALE_NAME,))[0])
+    """(G, dG/ds) of one solved case of `VLM1Family` over mp12_scale (a CaseResult without a batch axis),
+    see the module docstring."""
+    P = float(result.outputs["payload_kg"])
+    dP = float(result.outputs[f"dpayload_d{SCALE_NAME}"])
     mp_ref = np.asarray(base.mp_ref)
     if objective == "payload_per_propellant":
         M = float(mp_ref[0] + mp_ref[1])
         return P / (scale * M), (dP * scale - P) / (scale**2 * M)
-    m0 = float(result.liftoff_kg)
+    m0 = float(result.outputs["liftoff_kg"])
     r = np.asarray(base.r)
     dm0 = float(np.sum((1.0 + r[:2]) * mp_ref[:2])) + dP
     return P / m0, (dP * m0 - P * dm0) / m0**2
@@ -92,7 +93,7 @@ def optimize_propellant_scale(
         optimizer: any optax transformation minimising -G (overrides `learning_rate`).
         scenario: "nominal", "1" or "2" ("payload_fraction" needs "nominal").
         objective: "payload_fraction" or "payload_per_propellant" (see the module docstring).
-        transcription, segments, data, solver: as in `sweep`.
+        transcription, segments, data, solver: as in `sweep_vlm1`.
         bounds: s is clipped into these after every step.
         z0: decision vector to start the first solve from (default the problem's guess).
 
@@ -113,9 +114,9 @@ def optimize_propellant_scale(
         )
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"optimize_propellant_scale(steps={steps!r}) must be a positive integer.")
-    data = load_vehicle_data() if data is None else data
     solver = ESGRA() if solver is None else solver
-    tp = transcribe(vlm1_problem(scenario, data=data), vlm1_transcription(transcription, segments))
+    family = vlm1_family(scenario, transcription, segments, data)
+    tp = family.base()
     base = VehicleValues.of(find_vehicle(tp))
     if optimizer is None:
         schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)
@@ -127,10 +128,10 @@ def optimize_propellant_scale(
     result = None
     run = None
     for _ in range(steps + 1):
-        values = values_for(base, (SCALE_NAME,), jnp.atleast_1d(s))
+        row = jnp.atleast_1d(s)
         if run is None:
-            run, _ = compile_case(tp, values, z, solver)
-        result = run(values, z)
+            run, _ = compile_case(family, (SCALE_NAME,), row, z, solver)
+        result = run(row, z)
         if bool(result.success):
             z = result.z  # warm start the next design from this optimum; a failed one is not reused
         G, dG = merit_and_gradient(result, base, float(s), objective)
@@ -138,7 +139,7 @@ def optimize_propellant_scale(
             ("scale", float(s)),
             ("merit", G),
             ("gradient", dG),
-            ("payload_kg", float(result.payload_kg)),
+            ("payload_kg", float(result.outputs["payload_kg"])),
             ("status", int(result.status)),
         ):
             history[k].append(v)
@@ -150,7 +151,7 @@ def optimize_propellant_scale(
         scale=history["scale"][-1],
         merit=history["merit"][-1],
         payload_kg=history["payload_kg"][-1],
-        liftoff_kg=float(result.liftoff_kg),
+        liftoff_kg=float(result.outputs["liftoff_kg"]),
         converged=bool(result.status == int(Status.converged._value)),
         history={k: np.asarray(v) for k, v in history.items()},
     )

@@ -23,7 +23,7 @@ import numpy as np
 from jax import Array
 
 from ..physics.vehicle import Vehicle
-from ..scenarios.vehicle_data import VehicleData
+from .vehicle_data import VehicleData
 
 _FIELDS = {"ms0": "ms0", "r": "r", "isp": "isp", "thrust": "thrust_vac", "mp_ref": "mp_ref"}
 _NAME = re.compile(r"^(ms0|r|isp|thrust|mp_ref)(\d+)$")

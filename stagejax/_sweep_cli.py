@@ -4,9 +4,10 @@
                         [--transcription {collocation,shooting}] [--segments N] [--batch B] [--out DIR]
                         [--warm-start {nominal,guess}] [--no-figures] [--data FILE]
 
-A grid axis is NAME=START:STOP:COUNT (evenly spaced, both ends included) or NAME=V1,V2,...; names as in
-`stagejax.sweeps.sweep` (ms0<k>, r<k>, isp<k>, thrust<k>, mp_ref<k>, mp12_scale). Exit codes as the other
-subcommands: 0 all cases converged, 1 some did not (the table still lists and flags them), 2 bad input.
+A grid axis is NAME=START:STOP:COUNT (evenly spaced, both ends included) or NAME=V1,V2,...; names as
+in `stagejax.scenarios.sweep_vlm1` (ms0<k>, r<k>, isp<k>, thrust<k>, mp_ref<k>, mp12_scale). Exit codes as
+the other subcommands: 0 all cases converged, 1 some did not (the table still lists and flags them), 2 bad
+input.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenarios.vlm1 import SCENARIOS, SWEEP_SEGMENTS, TRANSCRIPTIONS
+from .scenarios.vlm1 import SCENARIOS, SWEEP_SEGMENTS, TRANSCRIPTIONS
 
 
 def parse_axis(text: str) -> tuple[str, np.ndarray]:
@@ -95,8 +96,8 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
 
 def run_sweep_command(args) -> int:
     """Handler of `stagejax sweep vlm1`: run the sweep, print a summary, return the exit code."""
-    from ..scenarios.vehicle_data import load_vehicle_data
-    from ._sweep import sweep
+    from .scenarios.vehicle_data import load_vehicle_data
+    from .scenarios.vlm1_sweep import sweep_vlm1
 
     grid = {}
     for name, values in args.grid:
@@ -117,7 +118,7 @@ def run_sweep_command(args) -> int:
         flush=True,
     )
     try:
-        result = sweep(
+        result = sweep_vlm1(
             args.scenario,
             grid,
             transcription=args.transcription,
@@ -135,7 +136,7 @@ def run_sweep_command(args) -> int:
     payload = np.asarray(result.table["payload_kg"], dtype=float)
     print(
         f"{converged.sum()}/{converged.size} cases converged; payload {np.nanmin(payload):.2f} .. "
-        f"{np.nanmax(payload):.2f} kg (nominal {result.nominal_payload_kg:.2f} kg); "
+        f"{np.nanmax(payload):.2f} kg (nominal {result.nominal.get('payload_kg', float('nan')):.2f} kg); "
         f"{len(result.computed_batches)} batches computed, compile {result.compile_s:.1f} s, "
         f"solve {result.solve_s:.1f} s"
     )

@@ -1,0 +1,241 @@
+"""VLM-1 technology-level sweeps: the VLM-1 problem as a family over its vehicle values.
+
+`VLM1Family` is the VLM-1 staging optimization of one scenario as a `stagejax.sweeps.AbstractFamily`: its
+parameters are the stage values ms0<k> [kg], r<k> [-], isp<k> [s], thrust<k> [N], mp_ref<k> [kg] (k the
+1-based stage) and mp12_scale [-] (`_vehicle_values`), and each case adds the payload, the propellant
+split, the lift-off mass, d payload*/d value and the re-simulated orbit errors to the sweep's table.
+`sweep_vlm1` is the sweep the command line runs; `payload_sensitivities` gives the same derivatives for
+one solve.
+
+The VLM-1 objective is f = -kc and the payload kc mc_ref (docs/model.md), so
+d payload*/d theta = -mc_ref df*/d theta, with df*/d theta from the multipliers (envelope theorem,
+`stagejax.sweeps.lagrangian_gradient`); the bounds of the VLM-1 NLP do not depend on the vehicle values.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .._solve import simulate
+from ..nlp import ESGRA
+from ..physics import orbit_of
+from ..sweeps import AbstractFamily, SweepResult, lagrangian_gradient, sweep
+from ..transcription import TranscribedProblem, transcribe
+from ._vehicle_values import (
+    SCALE_NAME,
+    VehicleValues,
+    find_vehicle,
+    find_vehicle_data,
+    named_derivatives,
+    parse_name,
+    set_vehicle_values,
+    values_for,
+)
+from .vehicle_data import VehicleData, load_vehicle_data
+from .vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_transcription
+
+_UNITS = {"ms0": "[kg]", "r": "[-]", "isp": "[s]", "thrust": "[N]", "mp_ref": "[kg]", "mp12_scale": "[-]"}
+
+
+def case_quantities(tp, z):
+    """(payload [kg], propellant (S,) [kg], lift-off mass [kg]) of the decision vector z (traceable)."""
+    p = tp.decode(z).p
+    vehicle = find_vehicle(tp)
+    sizing = vehicle.sizing_from(p)
+    return (
+        vehicle.payload_mass(p["kc"]),
+        vehicle.propellant_mass(sizing),
+        vehicle.liftoff_mass(sizing, p["kc"]),
+    )
+
+
+def orbit_errors(tp, z):
+    """Re-simulated (diffrax, Dopri8) final orbit minus target: altitude [m], speed [m/s], inclination [deg].
+
+    Also returns whether all phases integrated.
+    """
+    resim = simulate(tp.problem, tp.unpack(z))
+    data = find_vehicle_data(tp)
+    orbit = orbit_of(data.earth, resim.boundary.x_end[-1])
+    return (
+        orbit.altitude - data.target.altitude,
+        orbit.speed - data.target.speed(data.earth),
+        jnp.rad2deg(orbit.inclination - data.target.inclination),
+        jnp.all(resim.integrated),
+    )
+
+
+class VLM1Family(AbstractFamily):
+    """The transcribed VLM-1 problem of one scenario as a family over its vehicle values.
+
+    Arguments:
+        tp: the nominal TranscribedProblem (`vlm1_problem` transcribed).
+        scenario: its scenario name (for labels).
+    """
+
+    tp: TranscribedProblem
+    scenario: str = eqx.field(static=True, default="nominal")
+
+    def _values(self) -> VehicleValues:
+        return VehicleValues.of(find_vehicle(self.tp))
+
+    def nominal(self) -> dict[str, float]:
+        base = self._values()
+        out = {}
+        for prefix, field in (("ms0", "ms0"), ("r", "r"), ("isp", "isp"), ("thrust", "thrust_vac")):
+            for k, v in enumerate(np.asarray(getattr(base, field)), start=1):
+                out[f"{prefix}{k}"] = float(v)
+        for k, v in enumerate(np.asarray(base.mp_ref), start=1):
+            out[f"mp_ref{k}"] = float(v)
+        if np.asarray(base.ms0).size >= 2:
+            out[SCALE_NAME] = 1.0
+        return out
+
+    def build(self, values: Mapping[str, Array]) -> TranscribedProblem:
+        if not values:
+            return self.tp
+        names = tuple(values)
+        row = jnp.stack([jnp.asarray(values[n], dtype=float) for n in names])
+        return set_vehicle_values(self.tp, values_for(self._values(), names, row))
+
+    def base(self) -> TranscribedProblem:
+        return self.tp
+
+    def check(self, names: tuple[str, ...]) -> None:
+        n_stages = int(np.asarray(self._values().ms0).size)
+        for name in names:
+            parse_name(name, n_stages)
+
+    def outputs(self, tp, z, sensitivities):
+        payload, mp, liftoff = case_quantities(tp, z)
+        mc_ref = find_vehicle(tp).mc_ref
+        alt, speed, inc, _ = orbit_errors(tp, z)
+        out = {"payload_kg": payload, "mp1_kg": mp[0], "mp2_kg": mp[1]}
+        out["split"] = mp[1] / (mp[0] + mp[1])
+        out["liftoff_kg"] = liftoff
+        out.update({f"dpayload_d{name}": -mc_ref * d for name, d in sensitivities.items()})
+        out.update(altitude_err_m=alt, speed_err_m_s=speed, inclination_err_deg=inc)
+        return out
+
+    def figure_columns(self) -> dict[str, str]:
+        return {"payload_kg": "optimal payload [kg]", "split": "propellant split mp2 / (mp1 + mp2) [-]"}
+
+    def axis_label(self, name: str) -> str:
+        for prefix, unit in sorted(_UNITS.items(), key=lambda kv: -len(kv[0])):
+            if name.startswith(prefix):
+                return f"{name} {unit}"
+        return name
+
+    @property
+    def label(self) -> str:
+        return f"VLM-1 scenario {self.scenario}"
+
+
+def vlm1_family(
+    scenario: str = "2",
+    transcription: str = "collocation",
+    segments: int = SWEEP_SEGMENTS,
+    data: VehicleData | None = None,
+) -> VLM1Family:
+    """The VLM-1 family of a scenario, transcription and mesh (data: default the packaged vlm1.toml).
+
+    Raises:
+        ValueError: for an unknown scenario or transcription.
+    """
+    data = load_vehicle_data() if data is None else data
+    tp = transcribe(vlm1_problem(scenario, data=data), vlm1_transcription(transcription, segments))
+    return VLM1Family(tp, scenario)
+
+
+def sweep_vlm1(
+    scenario: str,
+    grid: Mapping[str, Sequence[float]],
+    transcription: str = "collocation",
+    segments: int = SWEEP_SEGMENTS,
+    batch: int = 32,
+    out: str | os.PathLike | None = None,
+    warm_start: str | np.ndarray = "nominal",
+    data: VehicleData | None = None,
+    solver: ESGRA | None = None,
+    shard: bool = True,
+    progress: bool = True,
+    figures: bool = True,
+) -> SweepResult:
+    """Full-factorial technology-level sweep of the VLM-1 staging optimization (`stagejax.sweep` of
+    `VLM1Family`).
+
+    Arguments:
+        scenario: "nominal", "1" or "2" (see `stagejax.scenarios.vlm1.SCENARIOS`).
+        grid: parameter name -> values; names ms0<k> [kg], r<k> [-], isp<k> [s], thrust<k> [N],
+            mp_ref<k> [kg] (k the 1-based stage) or mp12_scale [-] (mp_ref of stages 1 and 2 together).
+        transcription: "collocation" (Hermite-Simpson) or "shooting".
+        segments: segments per phase.
+        data: vehicle data (default the packaged vlm1.toml); the nominal point of the grid.
+        solver: ESGRA options (default `ESGRA()`: eps_q = 1e-10, tighter than single VLM-1 solves, so that
+            batched and single solves agree to 1e-6 kg; cases that stall at the round-off floor are flagged).
+        batch, out, warm_start, shard, progress, figures: as in `stagejax.sweep`.
+
+    Returns:
+        SweepResult whose table adds payload_kg, mp1_kg, mp2_kg, split, liftoff_kg, dpayload_d<name>,
+        altitude_err_m, speed_err_m_s and inclination_err_deg; `nominal["payload_kg"]` is the warm
+        start's payload.
+
+    Raises:
+        ValueError: for an unknown scenario, transcription, parameter name or warm start, a bad grid, a
+            batch below 1, or a warm-start vector of the wrong size.
+    """
+    family = vlm1_family(scenario, transcription, segments, data)
+    return sweep(
+        family,
+        grid,
+        batch=batch,
+        out=out,
+        stem=f"sweep_{scenario}",
+        warm_start=warm_start,
+        solver=solver,
+        shard=shard,
+        progress=progress,
+        figures=figures,
+    )
+
+
+def payload_gradient(tp, values: VehicleValues, z, multipliers) -> VehicleValues:
+    """d payload*/d(values) [kg per unit of each value] at the optimum z (traceable)."""
+    mc_ref = find_vehicle(tp).mc_ref
+    grads = lagrangian_gradient(lambda v: set_vehicle_values(tp, v), values, z, multipliers)
+    return jax.tree.map(lambda g: -mc_ref * g, grads)
+
+
+@eqx.filter_jit
+def _payload_gradient(tp, z, multipliers):
+    return payload_gradient(tp, VehicleValues.of(find_vehicle(tp)), z, multipliers)
+
+
+def payload_sensitivities(solution, names: Sequence[str] = ("ms01", "ms02", "r1", "r2")) -> dict[str, float]:
+    """d payload*/d theta of one solve, from its multipliers (envelope theorem, see the module docstring).
+
+    Arguments:
+        solution: an `OCPSolution` of a VLM-1 problem (`stagejax.solve`, `solve_vlm1`).
+        names: parameter names (ms0<k> [kg], r<k> [-], isp<k> [s], thrust<k> [N], mp_ref<k> [kg],
+            mp12_scale [-]; k 1-based).
+
+    Returns:
+        name -> d payload*/d theta in kg per unit of theta. Meaningful only when the solve converged.
+
+    Raises:
+        ValueError: for an unknown parameter name.
+    """
+    tp = solution.transcribed
+    base = VehicleValues.of(find_vehicle(tp))
+    names = tuple(names)
+    named_derivatives(base, base, names)  # validates the names before the compile
+    grads = _payload_gradient(tp, solution.z, solution.result.multipliers)
+    d = np.asarray(named_derivatives(base, grads, names))
+    return {name: float(v) for name, v in zip(names, d, strict=True)}
