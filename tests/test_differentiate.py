@@ -47,24 +47,32 @@ def _outputs(tp, base, r2, z0):
 
 
 _solve = eqx.filter_jit(_outputs)
-_forward = eqx.filter_jit(jax.jacfwd(lambda tp, base, r2, z0: _outputs(tp, base, r2, z0)[0], argnums=2))
-_grad = eqx.filter_jit(jax.grad(lambda tp, base, r2, z0: _outputs(tp, base, r2, z0)[0][0], argnums=2))
+
+
+@eqx.filter_jit
+def _derivatives(tp, base, r2, z0):
+    # One solve for all three: jax.linearize gives the optimum and the forward-mode (JVP) map of the
+    # implicit adjoint at it, and transposing that map is reverse mode (what jax.grad does internally).
+    values, jvp, sol = jax.linearize(lambda r: _outputs(tp, base, r, z0), r2, has_aux=True)
+    forward = jvp(jnp.ones_like(r2))
+    (grad,) = jax.linear_transpose(lambda t: jvp(t)[0], r2)(jnp.ones_like(values[0]))
+    return values, sol, forward, grad
 
 
 @pytest.fixture(scope="module")
 def derivatives(case):
     tp, base, z0 = case
-    r2 = base.r[1]
-    values, sol = _solve(tp, base, r2, z0)
+    values, sol, forward, grad = _derivatives(tp, base, base.r[1], z0)
     assert bool(sol.success)
-    return values, sol, _forward(tp, base, r2, z0), _grad(tp, base, r2, z0)
+    return values, sol, forward, grad
 
 
 @pytest.mark.slow
 def test_grad_equals_forward_mode(derivatives):
     _, _, forward, grad = derivatives
-    # jax.grad transposes the same linear map that jax.jacfwd applies, so they differ by round-off
-    # amplified by the conditioning of the KKT matrix (measured 1.6e-11 here); 1e-9 allows cond ~ 1e7.
+    # Reverse mode transposes the linear map that forward mode applies (the adjoint's KKT solve and its
+    # transpose), so they differ by round-off amplified by the conditioning of the KKT matrix; 1e-9
+    # allows cond ~ 1e7.
     np.testing.assert_allclose(grad, forward[0], rtol=1e-9)
 
 

@@ -249,9 +249,9 @@ def test_interrupted_sweep_resumes_missing_batch(swept, tmp_path):
 def test_batch_equals_loop_of_single_solves(swept, family):
     out, result = swept
     z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
-    run, _ = compile_case(family, result.names, result.values[0], z0, ESGRA())
+    run, _ = compile_case(family, family.row(), z0, ESGRA())
     for i, row in enumerate(result.values):
-        r = run(row, z0)
+        r = run(family.row(dict(zip(result.names, row, strict=True))), z0)
         assert int(r.status) == result.status_codes[i]
         assert int(r.cycles) == result.table["cycles"][i]
         # Same arithmetic, batched or not: agreement to round-off, well inside the solver tolerance.
@@ -265,17 +265,19 @@ def test_sensitivities_against_finite_differences(swept, family, tp):
     base = VehicleValues.of(find_vehicle(tp))
     z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
     names = ("ms01", "ms02", "r1", "r2")
-    row0 = np.array([nominal_value(base, n) for n in names])
+    row0 = family.row()
+    index = [family.names().index(n) for n in names]
+    assert np.allclose(row0[index], [nominal_value(base, n) for n in names])
     # The re-solves stop at eps_q = 1e-8 (the single VLM-1 runs' tolerance; payload to ~1e-6 kg): the
     # r2 + 0.002 case at 4 segments sits where the Jacobian jumps (a kink of the piecewise model: Q
     # alternates between 5e-9 and 1.5e-7 at points 1e-12 apart in f) and cannot reach the sweep's 1e-10.
-    run, _ = compile_case(family, names, row0, z0, ESGRA(eps_q=1e-8))
+    run, _ = compile_case(family, row0, z0, ESGRA(eps_q=1e-8))
     nominal = run(row0, z0)
     steps = {"ms01": 20.0, "ms02": 20.0, "r1": 0.002, "r2": 0.002}
 
-    envelope = np.array([float(nominal.outputs[f"dpayload_d{n}"]) for n in names])
+    envelope = family.payload_derivatives(nominal.sensitivities)[index]
     for j, name in enumerate(names):
-        h = np.eye(len(names))[j] * steps[name]
+        h = np.eye(row0.size)[index[j]] * steps[name]
         plus = run(row0 + h, nominal.z)
         minus = run(row0 - h, nominal.z)
         assert bool(plus.success) and bool(minus.success)
@@ -307,8 +309,7 @@ _SHARDED = textwrap.dedent(
     assert len(jax.devices()) == 2, jax.devices()
     inputs = np.load(sys.argv[1])
     family = vlm1_family("{scenario}", "collocation", {segments})
-    names = tuple(str(n) for n in inputs["names"])
-    r = solve_batch(family, names, inputs["rows"], inputs["z0"], ESGRA(), shard=True)
+    r = solve_batch(family, inputs["rows"], inputs["z0"], ESGRA(), shard=True)
     devices = {{d.id for d in r.z.sharding.device_set}}
     np.savez(sys.argv[2], z=np.asarray(r.z), payload=np.asarray(r.outputs["payload_kg"]),
              status=np.asarray(r.status), devices=np.asarray(sorted(devices)))
@@ -317,11 +318,11 @@ _SHARDED = textwrap.dedent(
 
 
 @pytest.mark.slow
-def test_sharded_batch_equals_unsharded(swept, tmp_path):
+def test_sharded_batch_equals_unsharded(swept, family, tmp_path):
     out, result = swept
-    rows = result.values[:BATCH]
+    rows = np.stack([family.row(dict(zip(result.names, v, strict=True))) for v in result.values[:BATCH]])
     z0 = np.tile(np.load(out / "checkpoints" / result.key / "base.npz")["z"], (BATCH, 1))
-    np.savez(tmp_path / "inputs.npz", z0=z0, rows=rows, names=np.asarray(result.names))
+    np.savez(tmp_path / "inputs.npz", z0=z0, rows=rows)
     script = tmp_path / "sharded.py"
     script.write_text(_SHARDED.format(scenario=SCENARIO, segments=SEGMENTS))
     env = dict(
@@ -407,6 +408,18 @@ def test_figures_draw_contours_and_mark_failures(tmp_path, monkeypatch, failed):
     assert [p.name for p in paths] == ["fake_payload.png", "fake_split.png"]
     assert len(calls) == 2
     assert calls[0].ravel().tolist() == [i in failed for i in range(9)]
+
+
+def test_family_rows_and_names(family):
+    names = family.names()
+    assert names[:3] == ("ms01", "ms02", "ms03") and names[-1] == "mp12_scale" and len(names) == 16
+    row = family.row({"r2": 0.2, "mp12_scale": 1.5})
+    nominal = family.row()
+    assert row[names.index("r2")] == 0.2 and row[names.index("mp12_scale")] == 1.5
+    changed = np.flatnonzero(row != nominal)
+    assert sorted(names[i] for i in changed) == ["mp12_scale", "r2"]
+    with pytest.raises(ValueError, match="unknown sweep parameter"):
+        family.row({"mass2": 1.0})
 
 
 def test_generic_sweep_against_the_analytic_brachistochrone():

@@ -55,11 +55,20 @@ class DesignResult:
 OBJECTIVES = ("payload_fraction", "payload_per_propellant")
 
 
+@dataclasses.dataclass(frozen=True)
+class _Case:
+    z: object
+    success: object
+    status: object
+    outputs: dict
+    dpayload: float  # d payload*/d mp12_scale [kg]
+
+
 def merit_and_gradient(result, base: VehicleValues, scale: float, objective: str = "payload_fraction"):
-    """(G, dG/ds) of one solved case of `VLM1Family` over mp12_scale (a CaseResult without a batch axis),
-    see the module docstring."""
+    """(G, dG/ds) of one solved case of `VLM1Family` (its outputs and d payload*/d mp12_scale), see the
+    module docstring."""
     P = float(result.outputs["payload_kg"])
-    dP = float(result.outputs[f"dpayload_d{SCALE_NAME}"])
+    dP = float(result.dpayload)
     mp_ref = np.asarray(base.mp_ref)
     if objective == "payload_per_propellant":
         M = float(mp_ref[0] + mp_ref[1])
@@ -128,10 +137,12 @@ def optimize_propellant_scale(
     result = None
     run = None
     for _ in range(steps + 1):
-        row = jnp.atleast_1d(s)
+        row = family.row({SCALE_NAME: float(s)})
         if run is None:
-            run, _ = compile_case(family, (SCALE_NAME,), row, z, solver)
-        result = run(row, z)
+            run, _ = compile_case(family, row, z, solver)
+        case = run(row, z)
+        dpayload = family.payload_derivatives(case.sensitivities)[family.names().index(SCALE_NAME)]
+        result = _Case(case.z, case.success, case.status, case.outputs, float(dpayload))
         if bool(result.success):
             z = result.z  # warm start the next design from this optimum; a failed one is not reused
         G, dG = merit_and_gradient(result, base, float(s), objective)

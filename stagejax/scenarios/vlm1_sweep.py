@@ -86,22 +86,23 @@ class VLM1Family(AbstractFamily):
     def _values(self) -> VehicleValues:
         return VehicleValues.of(find_vehicle(self.tp))
 
+    def names(self) -> tuple[str, ...]:
+        # From the stage count (a shape), so that it works on a traced family too.
+        stages = range(1, self._values().ms0.shape[-1] + 1)
+        names = [f"{prefix}{k}" for prefix in ("ms0", "r", "isp", "thrust", "mp_ref") for k in stages]
+        return (*names, SCALE_NAME) if len(stages) >= 2 else tuple(names)
+
     def nominal(self) -> dict[str, float]:
         base = self._values()
-        out = {}
-        for prefix, field in (("ms0", "ms0"), ("r", "r"), ("isp", "isp"), ("thrust", "thrust_vac")):
-            for k, v in enumerate(np.asarray(getattr(base, field)), start=1):
-                out[f"{prefix}{k}"] = float(v)
-        for k, v in enumerate(np.asarray(base.mp_ref), start=1):
-            out[f"mp_ref{k}"] = float(v)
-        if np.asarray(base.ms0).size >= 2:
-            out[SCALE_NAME] = 1.0
-        return out
+        values = [np.asarray(getattr(base, f)) for f in ("ms0", "r", "isp", "thrust_vac", "mp_ref")]
+        flat = [float(v) for field in values for v in field]
+        if len(flat) < len(self.names()):
+            flat.append(1.0)  # mp12_scale
+        return dict(zip(self.names(), flat, strict=True))
 
     def build(self, values: Mapping[str, Array]) -> TranscribedProblem:
-        if not values:
-            return self.tp
-        names = tuple(values)
+        # In `names()` order, so mp12_scale (last) scales the mp_ref values set before it.
+        names = tuple(n for n in self.names() if n in values)
         row = jnp.stack([jnp.asarray(values[n], dtype=float) for n in names])
         return set_vehicle_values(self.tp, values_for(self._values(), names, row))
 
@@ -113,16 +114,21 @@ class VLM1Family(AbstractFamily):
         for name in names:
             parse_name(name, n_stages)
 
-    def outputs(self, tp, z, sensitivities):
+    def outputs(self, tp, z):
         payload, mp, liftoff = case_quantities(tp, z)
-        mc_ref = find_vehicle(tp).mc_ref
         alt, speed, inc, _ = orbit_errors(tp, z)
         out = {"payload_kg": payload, "mp1_kg": mp[0], "mp2_kg": mp[1]}
         out["split"] = mp[1] / (mp[0] + mp[1])
         out["liftoff_kg"] = liftoff
-        out.update({f"dpayload_d{name}": -mc_ref * d for name, d in sensitivities.items()})
         out.update(altitude_err_m=alt, speed_err_m_s=speed, inclination_err_deg=inc)
         return out
+
+    def payload_derivatives(self, sensitivities):
+        """d payload*/d value [kg per unit] from d f*/d value (f = -kc, payload = kc mc_ref)."""
+        return -float(np.asarray(find_vehicle(self.tp).mc_ref)) * np.asarray(sensitivities)
+
+    def derived(self, names, table):
+        return {f"dpayload_d{n}": self.payload_derivatives(table[f"dobjective_d{n}"]) for n in names}
 
     def figure_columns(self) -> dict[str, str]:
         return {"payload_kg": "optimal payload [kg]", "split": "propellant split mp2 / (mp1 + mp2) [-]"}

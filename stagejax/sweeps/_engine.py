@@ -1,10 +1,11 @@
 """The per-case computation of a sweep and its jitted single and batched (vmapped, sharded) forms.
 
-One case: build the family's problem at the case's values, solve it with ESGRA (throw=False), take the
-derivatives of the optimal objective with respect to the swept values from the multipliers
-(`_sensitivity`), and evaluate the family's own output columns. The same function is compiled alone
-(`compile_case`) and vmapped over a batch (`compile_batch`); the values are array inputs, so neither
-recompiles when they change.
+One case: build the family's problem at the case's full value vector (one value per name of the family),
+solve it with ESGRA (throw=False), take the derivatives of the optimal objective with respect to every
+value from the multipliers (`_sensitivity`), and evaluate the family's own output columns. The same
+function is compiled alone (`compile_case`) and vmapped over a batch (`compile_batch`); the values are
+array inputs, so neither recompiles when they change, and a sweep over any names of one family, a single
+case and a design loop all use the same two programs.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class CaseResult(eqx.Module):
         objective: the NLP objective f at z.
         status: `Status` code of the solve; success: whether it converged.
         cycles: gradient cycles; P, Q: constraint and optimality errors at z.
-        sensitivities: (len(names),) d f*/d value of each swept name (envelope theorem).
+        sensitivities: (len(family.names()),) d f*/d value of every name (envelope theorem).
         multipliers: the solver's `Multipliers` at z.
         outputs: the family's extra columns (`AbstractFamily.outputs`), name -> scalar.
     """
@@ -49,14 +50,14 @@ class CaseResult(eqx.Module):
     outputs: dict
 
 
-def _case(family: AbstractFamily, names: tuple[str, ...], row, z0, solver: ESGRA) -> CaseResult:
+def _case(family: AbstractFamily, row, z0, solver: ESGRA) -> CaseResult:
+    names = family.names()
+
     def build(r):
         return family.build(dict(zip(names, r, strict=True)))
 
     tp = build(row)
     sol = minimize(tp.nlp, z0, solver=solver, throw=False)
-    sensitivities = lagrangian_gradient(build, row, sol.x, sol.multipliers)
-    named = dict(zip(names, sensitivities, strict=True))
     return CaseResult(
         z=sol.x,
         objective=tp.objective(sol.x),
@@ -65,9 +66,9 @@ def _case(family: AbstractFamily, names: tuple[str, ...], row, z0, solver: ESGRA
         cycles=sol.iterations,
         P=sol.P,
         Q=sol.Q,
-        sensitivities=sensitivities,
+        sensitivities=lagrangian_gradient(build, row, sol.x, sol.multipliers),
         multipliers=sol.multipliers,
-        outputs=family.outputs(tp, sol.x, named),
+        outputs=family.outputs(tp, sol.x),
     )
 
 
@@ -86,17 +87,17 @@ def _lanes(size: int) -> int:
     return size
 
 
-def _batch(family: AbstractFamily, names: tuple[str, ...], rows, z0, solver: ESGRA) -> CaseResult:
+def _batch(family: AbstractFamily, rows, z0, solver: ESGRA) -> CaseResult:
     # ESGRA's flat loop with the batch axis named: the cases do not wait for each other's nested loops,
     # and the re-linearisations are batched (ESGRA.loop, ESGRA.batch_axis).
     solver = dataclasses.replace(solver, batch_axis=_BATCH_AXIS, loop="flat")
-    vmapped = eqx.filter_vmap(_case, in_axes=(None, None, 0, 0, None), axis_name=_BATCH_AXIS)
+    vmapped = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
     size = z0.shape[0]
     lanes = _lanes(size)
     if lanes == size:
-        return vmapped(family, names, rows, z0, solver)
+        return vmapped(family, rows, z0, solver)
     groups = jax.tree.map(lambda a: a.reshape(size // lanes, lanes, *a.shape[1:]), (rows, z0))
-    out = lax.map(lambda g: vmapped(family, names, g[0], g[1], solver), groups)
+    out = lax.map(lambda g: vmapped(family, g[0], g[1], solver), groups)
     return jax.tree.map(lambda a: a.reshape(size, *a.shape[2:]), out)
 
 
@@ -147,31 +148,30 @@ def _compiled(name: str, fun, *args, store: bool = True):
     return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
-def compile_case(family: AbstractFamily, names: tuple[str, ...], row, z0, solver: ESGRA):
-    """Compile one case of `family` over `names`.
+def compile_case(family: AbstractFamily, row, z0, solver: ESGRA):
+    """Compile one case of `family`.
 
     Arguments:
         family: the problem family.
-        names: the swept names.
-        row: (len(names),) values of one case (only its shape matters here).
+        row: (len(family.names()),) a case's values (`family.row(...)`; only its shape matters here).
         z0: (n,) start.
         solver: ESGRA options.
 
     Returns:
         (run, compile_s): `run(row, z0)` solves the case at `row` from `z0` (a CaseResult).
     """
-    names = tuple(names)
     row, z0 = jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float)
-    program, seconds = _compiled("sweep_case", _case, family, names, row, z0, solver)
-    return (
-        lambda row, z0: program(family, names, jnp.asarray(row, float), jnp.asarray(z0, float), solver)
-    ), seconds
+    program, seconds = _compiled("sweep_case", _case, family, row, z0, solver)
+
+    def run(row, z0):
+        return program(family, jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float), solver)
+
+    return run, seconds
 
 
-def compile_batch(
-    family: AbstractFamily, names: tuple[str, ...], rows, z0, solver: ESGRA, shard: bool = True
-):
-    """Compile the vmapped case function for batches shaped like `rows` (B, len(names)) and `z0` (B, n).
+def compile_batch(family: AbstractFamily, rows, z0, solver: ESGRA, shard: bool = True):
+    """Compile the vmapped case function for batches shaped like `rows` (B, len(family.names())) and `z0`
+    (B, n).
 
     Arguments:
         shard: shard the batch axis across all JAX devices (B must be a multiple of the device count).
@@ -182,19 +182,18 @@ def compile_batch(
     Raises:
         ValueError: when sharding and B is not a multiple of the number of devices.
     """
-    names = tuple(names)
     rows, z0 = _place(rows, z0, shard)
     sharded = shard and len(jax.devices()) > 1
-    program, seconds = _compiled("sweep_batch", _batch, family, names, rows, z0, solver, store=not sharded)
+    program, seconds = _compiled("sweep_batch", _batch, family, rows, z0, solver, store=not sharded)
 
     def run(rows, z0):
         rows, z0 = _place(rows, z0, shard)
-        return program(family, names, rows, z0, solver)
+        return program(family, rows, z0, solver)
 
     return run, seconds
 
 
-def solve_batch(family: AbstractFamily, names, rows, z0, solver: ESGRA, shard: bool = True) -> CaseResult:
+def solve_batch(family: AbstractFamily, rows, z0, solver: ESGRA, shard: bool = True) -> CaseResult:
     """Solve a batch of cases (compiling first when this process has not); see `compile_batch`."""
-    run, _ = compile_batch(family, names, rows, z0, solver, shard=shard)
+    run, _ = compile_batch(family, rows, z0, solver, shard=shard)
     return run(rows, z0)

@@ -14,25 +14,35 @@ from collections.abc import Callable, Mapping
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from ..transcription import TranscribedProblem
 
 
 class AbstractFamily(eqx.Module):
-    """A family of transcribed problems indexed by named scalar parameters."""
+    """A family of transcribed problems indexed by named scalar parameters.
+
+    A case is a full vector of values, one per name in `names()` order: the compiled solve of a family
+    is the same whichever names a sweep varies, so a sweep over any of them, a single case and a design
+    loop share one program.
+    """
 
     @abc.abstractmethod
     def nominal(self) -> dict[str, float]:
-        """Every parameter name of the family with its nominal value (host floats)."""
+        """Every parameter name of the family with its nominal value (host floats), in a fixed order."""
 
     @abc.abstractmethod
     def build(self, values: Mapping[str, Array]) -> TranscribedProblem:
-        """The problem at `values` (some of the names; the others stay nominal). Traceable in the values."""
+        """The problem at `values` (every name of `nominal`). Traceable in the values."""
+
+    def names(self) -> tuple[str, ...]:
+        """The parameter names, in the order of a case's value vector."""
+        return tuple(self.nominal())
 
     def base(self) -> TranscribedProblem:
         """The problem at the nominal values (the warm start's problem)."""
-        return self.build({})
+        return self.build({n: jnp.asarray(v, dtype=float) for n, v in self.nominal().items()})
 
     def check(self, names: tuple[str, ...]) -> None:
         """Raise ValueError naming the first unknown parameter name and the known ones."""
@@ -41,14 +51,22 @@ class AbstractFamily(eqx.Module):
             if name not in known:
                 raise ValueError(f"unknown sweep parameter {name!r}; this family has {sorted(known)}.")
 
-    def outputs(self, tp: TranscribedProblem, z: Array, sensitivities: dict[str, Array]) -> dict[str, Array]:
-        """Extra per-case columns at the returned point z (traceable; scalars).
+    def row(self, values: Mapping[str, float] | None = None) -> np.ndarray:
+        """The full value vector of a case: `values` for the names given, nominal for the rest.
 
-        Arguments:
-            tp: the case's problem.
-            z: the returned decision vector.
-            sensitivities: name -> d f*/d value of the NLP objective at z (envelope theorem).
+        Raises:
+            ValueError: for an unknown name.
         """
+        values = {} if values is None else dict(values)
+        self.check(tuple(values))
+        return np.array([float(values.get(n, v)) for n, v in self.nominal().items()], dtype=float)
+
+    def outputs(self, tp: TranscribedProblem, z: Array) -> dict[str, Array]:
+        """Extra per-case columns at the returned point z (traceable; scalars)."""
+        return {}
+
+    def derived(self, names: tuple[str, ...], table: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Extra columns computed from a finished sweep's table (host side; e.g. a rescaled derivative)."""
         return {}
 
     def figure_columns(self) -> dict[str, str]:
@@ -69,9 +87,8 @@ class FunctionFamily(AbstractFamily):
     """The family of a builder function `builder(values) -> TranscribedProblem`.
 
     Arguments:
-        builder: called with a dict holding every name of `nominal` (the swept ones at the case's
-            values, traced arrays, the others at their nominal values); it must return problems of one
-            structure (change leaf values only, e.g. with `eqx.tree_at`).
+        builder: called with a dict holding every name of `values` (traced arrays); it must return
+            problems of one structure (change leaf values only, e.g. with `eqx.tree_at`).
         values: (name, nominal value) pairs.
         title: the family's label in figures.
     """
@@ -90,9 +107,7 @@ class FunctionFamily(AbstractFamily):
         return dict(self.values)
 
     def build(self, values: Mapping[str, Array]) -> TranscribedProblem:
-        full = {name: jnp.asarray(v, dtype=float) for name, v in self.values}
-        full.update(values)
-        tp = self.builder(full)
+        tp = self.builder(dict(values))
         if not isinstance(tp, TranscribedProblem):
             raise ValueError(
                 f"the sweep builder returned {type(tp).__name__}; it must return a TranscribedProblem "

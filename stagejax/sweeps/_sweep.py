@@ -182,12 +182,13 @@ def _progress(done: int, total: int, started: float, computed: int, stream=None)
     print(f"\rsweep: {done}/{total} cases, {rate_text}, ETA {eta_text}   ", end=end, file=stream, flush=True)
 
 
-def _base_solve(family, names, nominal_row, solver, folder, write):
+def _base_solve(family, solver, folder, write):
     stored = _load(folder / "base.npz") if folder is not None else None
     seconds = 0.0
     if stored is None:
         guess = family.base().guess()
-        run, seconds = compile_case(family, names, nominal_row, guess, solver)
+        nominal_row = family.row()
+        run, seconds = compile_case(family, nominal_row, guess, solver)
         stored = {k: v for k, v in _flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
         if write:
             _write_atomic(folder / "base.npz", stored)
@@ -263,8 +264,8 @@ def sweep(
     # Never wider than the grid: a 3-case sweep in a batch of 32 would solve 29 padding cases.
     batch = min(batch, len(cases))
     batch = -(-batch // n_dev) * n_dev
-    nominal_values = family.nominal()
-    nominal_row = np.array([nominal_values[n] for n in names], dtype=float)
+    nominal_row = family.row()
+    columns_of = [family.names().index(n) for n in names]
     key = sweep_key(family, names, axes, batch, warm_start, solver)
     folder = None if out is None else Path(out) / "checkpoints" / key
     # On several hosts (jax.distributed) every process computes the same gathered results; one writes.
@@ -282,7 +283,7 @@ def sweep(
     compile_s = 0.0
     nominal_record: dict[str, float] = {}
     if isinstance(warm_start, str) and warm_start == "nominal":
-        z_start, nominal_record, compile_s = _base_solve(family, names, nominal_row, solver, folder, write)
+        z_start, nominal_record, compile_s = _base_solve(family, solver, folder, write)
     elif isinstance(warm_start, str):
         z_start = np.asarray(family.base().guess())
     else:
@@ -309,13 +310,15 @@ def sweep(
     for b in todo:
         rows = cases[b * batch : (b + 1) * batch]
         k = rows.shape[0]
-        padded = np.concatenate([rows, np.tile(nominal_row, (batch - k, 1))])
+        padded = np.tile(nominal_row, (batch, 1))
+        padded[:k, columns_of] = rows
         if run is None:
-            run, seconds = compile_batch(family, names, padded, z0, solver, shard=shard)
+            run, seconds = compile_batch(family, padded, z0, solver, shard=shard)
             compile_s += seconds
         t = time.perf_counter()
         r = run(padded, z0)
         arrays = {k2: v[:k] for k2, v in _flatten_result(gather(r)).items()}
+        arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
         solve_s += time.perf_counter() - t
         arrays["values"] = rows
         if write:
@@ -330,12 +333,13 @@ def sweep(
 
     merged = {k2: np.concatenate([r[k2] for r in results]) for k2 in results[0]}
     table = case_table(names, cases, merged)
+    table.update(family.derived(names, table))
     result = SweepResult(
         label=family.label,
         names=names,
         axes=axes,
         values=cases,
-        columns=tuple(table_columns(names, merged)),
+        columns=tuple(table_columns(names, merged, table)),
         table=table,
         z=merged["z"],
         status_codes=merged["status"].astype(int),

@@ -14,17 +14,21 @@ from ..nlp import Status
 _OUTPUT = "outputs."
 
 
-def table_columns(names: tuple[str, ...], merged: dict[str, np.ndarray]) -> list[str]:
+def table_columns(names: tuple[str, ...], merged: dict[str, np.ndarray], table: dict) -> list[str]:
     """The columns of a sweep over `names` whose merged batches are `merged`, in CSV order.
 
-    case, the swept values, the family's output columns, the NLP objective and its derivative with
-    respect to each name (dobjective_d<name>), cycles, status, converged, P and Q.
+    case, the swept values, the family's output columns, its derived columns, the NLP objective and its
+    derivative with respect to each name (dobjective_d<name>), cycles, status, converged, P and Q.
     """
     outputs = [k.removeprefix(_OUTPUT) for k in merged if k.startswith(_OUTPUT)]
+    base = {"case", *names, *outputs, "objective", "cycles", "status", "converged", "P", "Q"}
+    base.update(f"dobjective_d{n}" for n in names)
+    derived = [k for k in table if k not in base]
     return [
         "case",
         *names,
         *outputs,
+        *derived,
         "objective",
         *[f"dobjective_d{n}" for n in names],
         "cycles",
