@@ -3,6 +3,10 @@
 A law maps its parameters, the normalised phase time tau in [0, 1], the time, the state and the static
 parameters to the control value. Laws with parameters contribute them to the decision vector; the
 gravity turn has none (its value is a function of the state).
+
+A law also says which of its parameters its values over a span of the phase read (`columns`) and whether
+they are values on a grid over the phase (`nodal`): the transcription builds the Jacobian's sparsity and
+the Gram structure's global columns from these, and bounds nodal values by the phase's control bounds.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import abc
 import math
 from collections.abc import Callable
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -19,7 +24,16 @@ from jax.typing import ArrayLike
 
 
 class AbstractControlLaw(eqx.Module):
-    """A control law of one channel; concrete laws say how many parameters they have on a mesh."""
+    """A control law of one channel; concrete laws say how many parameters they have on a mesh.
+
+    Class attributes:
+        nodal: True when the parameters are the control's values on a grid over the phase (each read
+            only near its time, bounded by the phase's `control_bounds` directly); False when every
+            parameter shapes the whole phase (its columns are global to the phase, and control bounds
+            become path inequalities).
+    """
+
+    nodal: eqx.AbstractClassVar[bool]
 
     @abc.abstractmethod
     def num_params(self, nodes: int) -> int:
@@ -34,6 +48,18 @@ class AbstractControlLaw(eqx.Module):
         """Lower and upper bounds of the parameters."""
 
     @abc.abstractmethod
+    def columns(self, nodes: int, start: float, end: float) -> np.ndarray:
+        """The parameters that the control's values at normalised times in [start, end] depend on.
+
+        Arguments:
+            nodes: number of control nodes of the phase mesh (segments + 1).
+            start, end: normalised phase times, 0 <= start <= end <= 1 (equal for a single point).
+
+        Returns:
+            Increasing indices into the law's parameters (NumPy integers).
+        """
+
+    @abc.abstractmethod
     def value(self, params: Array, tau: ArrayLike, t: ArrayLike, x: Array, p: dict) -> Array:
         """Control value at normalised phase time tau (0 at the phase start, 1 at its end)."""
 
@@ -46,6 +72,11 @@ class AbstractControlLaw(eqx.Module):
         return params
 
 
+def _every_parameter(law: AbstractControlLaw, nodes: int) -> np.ndarray:
+    # A law whose parameters shape the whole phase reads all of them at every time.
+    return np.arange(law.num_params(nodes))
+
+
 class Constant(AbstractControlLaw):
     """A constant control value, one parameter.
 
@@ -54,6 +85,7 @@ class Constant(AbstractControlLaw):
         lower, upper: bounds of the value.
     """
 
+    nodal: ClassVar[bool] = False
     guess: float
     lower: float = -math.inf
     upper: float = math.inf
@@ -66,6 +98,9 @@ class Constant(AbstractControlLaw):
 
     def param_bounds(self, nodes):
         return np.array([self.lower], dtype=float), np.array([self.upper], dtype=float)
+
+    def columns(self, nodes, start, end):
+        return _every_parameter(self, nodes)
 
     def value(self, params, tau, t, x, p):
         return params[0] + 0.0 * jnp.asarray(tau)
@@ -85,6 +120,7 @@ class Linear(AbstractControlLaw):
         lower, upper: bounds of both values.
     """
 
+    nodal: ClassVar[bool] = False
     start: float
     end: float
     lower: float = -math.inf
@@ -98,6 +134,9 @@ class Linear(AbstractControlLaw):
 
     def param_bounds(self, nodes):
         return np.full(2, self.lower, dtype=float), np.full(2, self.upper, dtype=float)
+
+    def columns(self, nodes, start, end):
+        return _every_parameter(self, nodes)
 
     def value(self, params, tau, t, x, p):
         return params[0] + (params[1] - params[0]) * tau
@@ -117,6 +156,7 @@ class GravityTurn(AbstractControlLaw):
             velocity). Use an `eqx.Module` or `eqx.Partial` so that its data are traced, not baked in.
     """
 
+    nodal: ClassVar[bool] = False
     angle: Callable | None = None
 
     def num_params(self, nodes):
@@ -127,6 +167,9 @@ class GravityTurn(AbstractControlLaw):
 
     def param_bounds(self, nodes):
         return np.zeros(0), np.zeros(0)
+
+    def columns(self, nodes, start, end):
+        return _every_parameter(self, nodes)
 
     def value(self, params, tau, t, x, p):
         return self.angle(t, x, p)
@@ -144,6 +187,7 @@ class Free(AbstractControlLaw):
             (|u| = 1) needs: the mean of two unit vectors is not one.
     """
 
+    nodal: ClassVar[bool] = True
     guess: float | Callable = 0.0
     lower: float = -math.inf
     upper: float = math.inf
@@ -161,6 +205,14 @@ class Free(AbstractControlLaw):
     def param_bounds(self, nodes):
         k = self.num_params(nodes)
         return np.full(k, self.lower, dtype=float), np.full(k, self.upper, dtype=float)
+
+    def columns(self, nodes, start, end):
+        # Piecewise linear on a uniform grid: a value at grid coordinate g reads the grid values around
+        # g, only the one value when g is a grid point (within round-off of the normalised times).
+        last = self.num_params(nodes) - 1
+        lo = max(0, math.floor(start * last + 1e-9))
+        hi = min(last, math.ceil(end * last - 1e-9))
+        return np.arange(lo, hi + 1)
 
     def value(self, params, tau, t, x, p):
         grid = jnp.linspace(0.0, 1.0, params.shape[0])

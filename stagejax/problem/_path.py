@@ -18,18 +18,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._laws import Free
-
 
 def bounded_channels(phase) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """Channels of a phase whose control bound becomes a path inequality: (finite lower, finite upper).
 
-    Only channels of laws other than `Free` are listed (a Free law's node values are bounded directly).
+    Only channels of laws that are not nodal are listed (a nodal law's values, `Free`'s, are bounded
+    directly).
     """
     if phase.control_bounds is None:
         return (), ()
     lo, hi = phase.control_bounds
-    parametric = [c for c, law in enumerate(phase.controls) if not isinstance(law, Free)]
+    parametric = [c for c, law in enumerate(phase.controls) if not law.nodal]
     return (
         tuple(c for c in parametric if math.isfinite(lo[c])),
         tuple(c for c in parametric if math.isfinite(hi[c])),

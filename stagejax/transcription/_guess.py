@@ -13,8 +13,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ..problem._laws import Free
-
 
 def _field(sample, name):
     if isinstance(sample, Mapping):
@@ -84,7 +82,7 @@ def guess_from_samples(tp, phases: Sequence, p: dict | None = None, law_params=N
         per = []
         for c, law in enumerate(ph.controls):
             k = lay.laws[i][c][1]
-            if isinstance(law, Free) and u is not None:
+            if law.nodal and u is not None:
                 grid = np.linspace(0.0, 1.0, k)
                 per.append(np.interp(grid, tau, np.asarray(u, dtype=float)[:, c]))
             elif law_params is not None:

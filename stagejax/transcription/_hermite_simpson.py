@@ -12,7 +12,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._base import AbstractTranscription, controls_at, eval_dynamics
+from ._base import AbstractTranscription, controls_at, eval_dynamics, state_path_states
 from ._path import PathPoints
 
 
@@ -26,7 +26,6 @@ class HermiteSimpson(AbstractTranscription):
             (separated form, 2n defects per segment: Simpson and Hermite).
     """
 
-    segments: int | tuple[int, ...] = eqx.field(static=True, default=20)
     compressed: bool = eqx.field(static=True, default=True)
 
     def num_points(self, segments):
@@ -67,9 +66,6 @@ class HermiteSimpson(AbstractTranscription):
             for i in range(P)
         ]
 
-    def point_taus(self, segments):
-        return np.linspace(0.0, 1.0, self.num_points(segments))
-
     def path_points(self, segments):
         # Nodes and midpoints in time order; a compressed midpoint's state is the Hermite interpolant of
         # its segment's two nodes.
@@ -85,7 +81,7 @@ class HermiteSimpson(AbstractTranscription):
 
     def path_states(self, problem, groups, d):
         if not self.compressed:
-            return super().path_states(problem, groups, d)
+            return state_path_states(problem, d)
         P = len(problem.phases)
         X = d.states
         h = [d.durations[i] / (X[i].shape[0] - 1) for i in range(P)]

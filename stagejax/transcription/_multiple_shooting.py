@@ -13,7 +13,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._base import AbstractTranscription, controls_at, eval_dynamics
+from ._base import AbstractTranscription, controls_at, eval_dynamics, state_path_states
+from ._path import PathPoints
 
 
 class MultipleShooting(AbstractTranscription):
@@ -25,7 +26,6 @@ class MultipleShooting(AbstractTranscription):
         substeps: fixed integration steps per segment.
     """
 
-    segments: int | tuple[int, ...] = eqx.field(static=True, default=20)
     solver: diffrax.AbstractSolver = diffrax.Tsit5()
     substeps: int = eqx.field(static=True, default=4)
 
@@ -41,6 +41,18 @@ class MultipleShooting(AbstractTranscription):
 
     def rows_per_segment(self, n):
         return n
+
+    def path_points(self, segments):
+        # The shooting nodes; the last one joins the last segment's block.
+        K = self.num_points(segments)
+        return PathPoints(
+            tuple(float(t) for t in self.point_taus(segments)),
+            tuple((j,) for j in range(K)),
+            tuple(min(j, segments - 1) for j in range(K)),
+        )
+
+    def path_states(self, problem, groups, d):
+        return state_path_states(problem, d)
 
     def defects(self, problem, groups, d):
         # One diffrax solve integrates every segment of every phase at once, in segment-local time

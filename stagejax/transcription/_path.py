@@ -3,10 +3,10 @@
 A phase's path equalities and inequalities (`Phase.path_eq`, `Phase.path_ineq`, and the control bounds of
 its parametric laws) are enforced at the transcription's path points (`AbstractTranscription.path_points`:
 Hermite-Simpson's nodes and midpoints, the shooting nodes). Each point's rows depend only on the state
-points and free control nodes that give the state and controls there, plus the global columns (durations,
-parameters, law parameters): they are local to the mesh, so they join the coloured sparse Jacobian
-without adding colours of their own, and in the Gram structure they sit in the band beside the defect
-rows of their segment.
+points and law parameters that give the state and controls there, plus the global columns (durations,
+parameters): they are local to the mesh, so they join the coloured sparse Jacobian without adding colours
+of their own, and in the Gram structure they sit in the band beside the defect rows of their segment
+(transcription/_colouring.py builds their patterns).
 
 Row order: phase by phase, point by point in time order, the k rows of one point together. Path
 equalities follow the defects in `eq` (before the continuity rows and the problem's equalities); path
@@ -71,47 +71,6 @@ def path_layout(problem, method, segments, eq_start: int, ineq_start: int) -> Pa
         return None
     points = tuple(len(method.path_points(s).taus) for s in segments)
     return PathLayout(path_sizes(problem), points, eq_start, ineq_start)
-
-
-def _grid_neighbours(num_values: int, tau: float) -> tuple[int, ...]:
-    # The values of a piecewise-linear law on a uniform grid of num_values that its value at tau reads.
-    g = tau * (num_values - 1)
-    lo = int(np.floor(g + 1e-9))
-    if abs(g - round(g)) < 1e-9:
-        return (int(round(g)),)
-    return (lo, lo + 1)
-
-
-def path_row_patterns(problem, method, segments, layout: PathLayout, point_cols, base_cols, free_nodes):
-    """Column patterns of the path rows.
-
-    Arguments:
-        point_cols: `point_cols(i, j)`, the columns of state point j of phase i.
-        base_cols: per phase, the global and law-parameter columns every row of the phase reads.
-        free_nodes: per phase, per Free law, the columns of its node values.
-
-    Returns:
-        (equality row patterns, the segment of each equality row, inequality row patterns, the segment
-        of each inequality row), in row order.
-    """
-    eq_rows, eq_segments, ineq_rows, ineq_segments = [], [], [], []
-    for i, s in enumerate(segments):
-        k_eq, k_in = layout.sizes[i]
-        if k_eq == 0 and k_in == 0:
-            continue
-        pts = method.path_points(s)
-        for q in range(len(pts.taus)):
-            cols = list(base_cols[i])
-            for j in pts.state_points[q]:
-                cols += point_cols(i, j)
-            for nodes in free_nodes[i]:
-                cols += [int(nodes[j]) for j in _grid_neighbours(len(nodes), pts.taus[q])]
-            row = np.unique(np.asarray(cols, dtype=int))
-            eq_rows += [row] * k_eq
-            eq_segments += [pts.segment[q]] * k_eq
-            ineq_rows += [row] * k_in
-            ineq_segments += [pts.segment[q]] * k_in
-    return eq_rows, eq_segments, ineq_rows, ineq_segments
 
 
 def _values(tp, z, which: str):
