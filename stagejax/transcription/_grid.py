@@ -118,11 +118,6 @@ class Grid:
     num_eq: int
     num_ineq: int
 
-    @property
-    def num_defects(self) -> int:
-        """Number of defect rows (the first rows of `eq`)."""
-        return self.defects[-1][0] + self.defects[-1][1] if self.defects else 0
-
 
 class Decoded(eqx.Module):
     """The decision vector in physical units."""
