@@ -133,3 +133,18 @@ def test_free_law_columns_are_its_values_around_the_span():
     assert law.columns(6, 0.0, 1.0).tolist() == list(range(6))
     assert Linear(0.0, 1.0).columns(6, 0.5, 0.5).tolist() == [0, 1]
     assert GravityTurn().columns(6, 0.0, 1.0).tolist() == []
+
+
+class _OffByOne(Constant):
+    """A Constant whose declared columns point past its one parameter."""
+
+    def columns(self, nodes, start, end):
+        return np.array([1])
+
+
+def test_a_law_declaring_columns_outside_its_parameters_is_refused():
+    prob = two_phase_problem()
+    glide = prob.phases[1]
+    prob = prob.replace_phase(glide.name, controls=(glide.controls[0], _OffByOne(0.05)))
+    with pytest.raises(ValueError, match=r"phase 'glide', control 1: _OffByOne.columns.*outside the law's 1"):
+        transcribe(prob, HermiteSimpson(segments=3))

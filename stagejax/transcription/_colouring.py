@@ -99,11 +99,22 @@ def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:
 
 
 def law_columns(problem: Problem, grid: Grid, i: int, start: float, end: float) -> list[int]:
-    """Columns of z that phase i's controls at normalised times in [start, end] read (all channels)."""
+    """Columns of z that phase i's controls at normalised times in [start, end] read (all channels).
+
+    Raises:
+        ValueError: when a law's `columns` gives an index outside its parameters.
+    """
     lay = grid.layout
     out = []
-    for law, (s0, _) in zip(problem.phases[i].controls, lay.laws[i], strict=True):
-        out += [s0 + int(c) for c in law.columns(lay.segments[i] + 1, start, end)]
+    for c, (law, (s0, k)) in enumerate(zip(problem.phases[i].controls, lay.laws[i], strict=True)):
+        cols = np.asarray(law.columns(lay.segments[i] + 1, start, end), dtype=int)
+        if np.any((cols < 0) | (cols >= k)):
+            raise ValueError(
+                f"phase '{problem.phases[i].name}', control {c}: {type(law).__name__}.columns(nodes, start, "
+                f"end) gave {cols.tolist()}, outside the law's {k} parameters; it must return indices "
+                f"0 ... {k - 1} into its parameters."
+            )
+        out += [s0 + int(j) for j in cols]
     return out
 
 
