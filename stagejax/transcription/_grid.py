@@ -1,8 +1,9 @@
 """Where every unknown and every constraint row of a transcribed problem lives: the index maps.
 
 The maps follow from the problem's phases, the transcription's point and row counts and the control
-laws' parameter counts alone; `grid` computes them directly (the only trace is the shape evaluation of
-the problem's own `equality` and `inequality`, whose lengths nothing else gives).
+laws' parameter counts alone; `grid` computes them directly. The only traces are shape evaluations of
+the user's functions whose lengths nothing else gives: the problem's `equality` and `inequality` and
+the phases' path constraints.
 
 Decision vector z (non-dimensional), in this order; `Layout` holds each group as a (start, size) pair:
     durations          (start, len(free_durations)): the free phase durations / time_scale, in phase order;
