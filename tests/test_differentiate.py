@@ -59,6 +59,17 @@ def _derivatives(tp, base, r2, z0):
     return values, sol, forward, grad
 
 
+@eqx.filter_jit
+def _envelope_and_residual(tp, base, z, multipliers):
+    envelope = payload_gradient(tp, base, z, multipliers).r[1]
+    problem = set_vehicle_values(tp, base)
+
+    def lagrangian(z):
+        return problem.objective(z) + multipliers.eq @ problem.eq(z) + multipliers.ineq @ problem.ineq(z)
+
+    return envelope, jax.grad(lagrangian)(z)
+
+
 @pytest.fixture(scope="module")
 def derivatives(case):
     tp, base, z0 = case
@@ -80,17 +91,10 @@ def test_grad_equals_forward_mode(derivatives):
 def test_payload_gradient_matches_envelope_theorem(case, derivatives):
     tp, base, _ = case
     values, sol, forward, grad = derivatives
-    envelope = payload_gradient(tp, base, sol.x, sol.multipliers).r[1]
     # At an exact KKT point the two agree exactly. At the returned point they differ by exactly
     # -mc_ref r . dz/dr2, r = grad f + J^T nu the stationarity residual (|r| <= sqrt(Q)): the implicit
     # derivative is grad f . dz + df/dr2, the envelope df/dr2 + nu . dg/dr2, and J dz = -dg/dr2.
-    problem = set_vehicle_values(tp, base)
-    nu_eq, nu_ineq = sol.multipliers.eq, sol.multipliers.ineq
-
-    def lagrangian(z):
-        return problem.objective(z) + nu_eq @ problem.eq(z) + nu_ineq @ problem.ineq(z)
-
-    residual = jax.grad(lagrangian)(sol.x)
+    envelope, residual = _envelope_and_residual(tp, base, sol.x, sol.multipliers)
     predicted = -find_vehicle(tp).mc_ref * jnp.dot(residual, forward[2:])
     # The residual's product is itself computed to round-off of terms ~|grad f| |dz|, far below 1e-3 of it.
     np.testing.assert_allclose(grad - envelope, predicted, rtol=1e-3)
