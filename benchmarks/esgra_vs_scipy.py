@@ -35,7 +35,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 
 from hock_schittkowski import PROBLEMS, slsqp  # noqa: E402
 
-from stagejax.nlp import ESGRA, NLP, minimize  # noqa: E402
+from stagejax.nlp import ESGRA, NLP, FletcherReeves, ProjectedGradient, minimize  # noqa: E402
 
 
 def _ok(f, f_star):
@@ -102,8 +102,8 @@ def _large(n, solver):
 
 _DIRECTIONS = {
     "quasi-newton": {},
-    "conjugate": dict(quasi_newton=0),
-    "plain": dict(quasi_newton=0, conjugate_gradient=False),
+    "conjugate": dict(direction=FletcherReeves()),
+    "plain": dict(direction=ProjectedGradient()),
 }
 
 
@@ -128,7 +128,7 @@ def main():
         f"{'problem':8s} {'kind':10s} {'f*':>14s} | {'ESGRA ok':8s} {'f':>14s} {'cyc':>4s} {'compile s':>9s} "
         f"{'warm ms':>8s} | {'SLSQP ok':8s} {'f':>14s} {'it':>4s} {'ms':>7s}"
     )
-    print(f"ESGRA {args.direction} direction, {solver.step_rule} step rule")
+    print(f"ESGRA {args.direction} direction, {type(solver.step_rule).__name__} step rule")
     print(header)
     print("-" * len(header))
     for p in PROBLEMS:

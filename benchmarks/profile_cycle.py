@@ -53,16 +53,17 @@ def kernels(tp, z, repeats):
     import jax.numpy as jnp
 
     from stagejax.nlp import aot_compile
-    from stagejax.nlp._esgra import _factorize, _Functions
+    from stagejax.nlp._augmented import Augmented
+    from stagejax.nlp._gram_solver import DenseGram, StructuredGram, factorize
 
     me, mi, n = tp.num_eq, tp.num_ineq, z.shape[0]
-    fn = _Functions(tp.nlp, n, me, mi, z.dtype)
+    fn = Augmented(tp.nlp, n, me, mi, z.dtype)
     za = jnp.concatenate([z, jnp.maximum(-fn.ineq(z), 0.0)])
     A = eqx.filter_jit(fn.jacobian)(za)
     free = jnp.ones(A.shape[1], bool)
     b = jnp.ones(A.shape[0])
-    structured = _factorize(A, free, 1e-14, fn.structure)
-    dense = _factorize(A, free, 1e-14, None)
+    structured = factorize(A, free, 1e-14, StructuredGram(), fn.structure)
+    dense = factorize(A, free, 1e-14, DenseGram())
 
     fns = {
         "eq": (lambda tp, z: tp.eq(z), (tp, z)),
@@ -70,8 +71,11 @@ def kernels(tp, z, repeats):
         "gradient": (lambda tp, z: jax.grad(tp.objective)(z), (tp, z)),
         "eq_jac": (lambda tp, z: tp.eq_jac(z), (tp, z)),
         "ineq_jac": (lambda tp, z: tp.ineq_jac(z), (tp, z)),
-        "factorize_structured": (lambda A, f: _factorize(A, f, 1e-14, fn.structure), (A, free)),
-        "factorize_dense": (lambda A, f: _factorize(A, f, 1e-14, None), (A, free)),
+        "factorize_structured": (
+            lambda A, f: factorize(A, f, 1e-14, StructuredGram(), fn.structure),
+            (A, free),
+        ),
+        "factorize_dense": (lambda A, f: factorize(A, f, 1e-14, DenseGram()), (A, free)),
         "solve_structured": (lambda f, b: f.solve(b), (structured, b)),
         "solve_dense": (lambda f, b: f.solve(b), (dense, b)),
     }
@@ -98,7 +102,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=20, help="calls per kernel timing (median)")
     ap.add_argument("--solve-repeats", type=int, default=2, help="warm solves (median)")
     ap.add_argument("--cpus", type=int, default=2)
-    ap.add_argument("--dense", action="store_true", help="solve with ESGRA(structured=False)")
+    ap.add_argument("--dense", action="store_true", help="solve with ESGRA(gram=DenseGram())")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     cpus = vlm1_solve.pin_cpus(args.cpus)

@@ -7,8 +7,8 @@ from the nominal optimum) are solved by the vmapped, jitted batch function and b
 single-case function; both are compiled ahead of time (compile times reported separately), run once untimed
 (the first call of an executable pays one-off costs), then timed `--repeats` times each, alternating, with
 `block_until_ready`; the medians are reported. `--batch-factorisation dense` / `--loop-factorisation dense`
-solve the batch / the single cases with ESGRA(structured=False) (dense Cholesky of A A^T). The batch runs
-ESGRA's flat loop (ESGRA(loop="flat")) as long as its slowest case, so the ratio reflects both the
+solve the batch / the single cases with ESGRA(gram=DenseGram()) (dense Cholesky of A A^T). The batch runs
+ESGRA's flat loop (ESGRA(loop=Flat(...))) as long as its slowest case, so the ratio reflects both the
 vectorisation gain and that imbalance; the cycle spread is printed too.
 """
 
@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import stagejax  # noqa: F401  (float64)
-from stagejax.nlp import ESGRA
+from stagejax.nlp import ESGRA, DenseGram, StructuredGram
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
 from stagejax.sweeps._engine import compile_batch, compile_case, stack_values
 from stagejax.sweeps._values import VehicleValues, find_vehicle, values_for
@@ -41,15 +41,16 @@ def main(argv=None):
         "--batch-factorisation",
         default="structured",
         choices=choices,
-        help="ESGRA(structured=...) of the batch",
+        help="ESGRA(gram=StructuredGram() or DenseGram()) of the batch",
     )
     parser.add_argument(
         "--loop-factorisation", default="structured", choices=choices, help="... of the single solves"
     )
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
-    batch_solver = ESGRA(structured=args.batch_factorisation == "structured")
-    solver = ESGRA(structured=args.loop_factorisation == "structured")
+    grams = {"structured": StructuredGram(), "dense": DenseGram()}
+    batch_solver = ESGRA(gram=grams[args.batch_factorisation])
+    solver = ESGRA(gram=grams[args.loop_factorisation])
     print(f"factorisation: batch {args.batch_factorisation}, loop {args.loop_factorisation}")
     print(f"devices: {jax.devices()}; VLM-1 scenario {args.scenario}, {args.segments} segments per phase")
 

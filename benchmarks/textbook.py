@@ -46,7 +46,15 @@ def cases(quick: bool):
     out = [
         ("brachistochrone", B.brachistochrone_problem, None, 20, {}, final_time, B.PUBLISHED_TIME),
         ("goddard", G.goddard_problem, None, 25 * fine, {}, height, G.PUBLISHED_HEIGHT),
-        ("goddard", G.goddard_problem, None, 25 * fine, {"quasi_newton": 0}, height, G.PUBLISHED_HEIGHT),
+        (
+            "goddard",
+            G.goddard_problem,
+            None,
+            25 * fine,
+            {"direction": sj.FletcherReeves()},
+            height,
+            G.PUBLISHED_HEIGHT,
+        ),
         ("delta3", D.delta3_problem, None, 10, {}, final_mass, D.PUBLISHED_FINAL_MASS),
         ("delta3", D.delta3_problem, None, 20, {}, final_mass, D.PUBLISHED_FINAL_MASS),
         (

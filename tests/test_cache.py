@@ -18,7 +18,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stagejax import ESGRA, HermiteSimpson, MultipleShooting, _cache, transcribe
+from stagejax import (
+    ESGRA,
+    LBFGS,
+    BacktrackingStep,
+    DenseGram,
+    Flat,
+    FletcherReeves,
+    HermiteSimpson,
+    MultipleShooting,
+    _cache,
+    transcribe,
+)
 from stagejax._solve import _run
 from stagejax.scenarios.vehicle_data import load_vehicle_data
 from stagejax.scenarios.vlm1 import vlm1_problem
@@ -59,6 +70,11 @@ def test_key_sees_every_structural_change(nominal):
         "scenario": _key(transcribe(vlm1_problem("2"), nominal.method)),
         "laws": _key(transcribe(vlm1_problem("1", free_attitude=True), nominal.method)),
         "solver option": _key(nominal, ESGRA(eps_q=1e-9)),
+        "solver direction": _key(nominal, ESGRA(direction=FletcherReeves())),
+        "direction memory": _key(nominal, ESGRA(direction=LBFGS(memory=4))),
+        "step rule": _key(nominal, ESGRA(step_rule=BacktrackingStep())),
+        "gram solver": _key(nominal, ESGRA(gram=DenseGram())),
+        "loop schedule": _key(nominal, ESGRA(loop=Flat())),
     }
     assert None not in keys.values()
     assert len(set(keys.values())) == len(keys), keys

@@ -10,7 +10,22 @@ import numpy as np
 import pytest
 from hock_schittkowski import PROBLEMS, problem, shared_nlp, slsqp
 
-from stagejax.nlp import ESGRA, NLP, Status, compiler_options, minimize
+from stagejax.nlp import (
+    ESGRA,
+    LBFGS,
+    NLP,
+    BacktrackingStep,
+    DenseGram,
+    Flat,
+    FletcherReeves,
+    Nested,
+    ProjectedGradient,
+    QuadraticStep,
+    Status,
+    StructuredGram,
+    compiler_options,
+    minimize,
+)
 
 # Q = |grad L|^2 <= 1e-12 leaves |grad L| <= 1e-6, so f is within ~1e-12 of a nondegenerate optimum: far
 # inside the 1e-6 test tolerance, yet above the round-off floor of F on these O(1-100) problems.
@@ -219,10 +234,10 @@ def test_bad_structure_raises_value_error():
 @pytest.mark.parametrize(
     "options",
     [
-        dict(quasi_newton=0),
-        dict(quasi_newton=0, conjugate_gradient=False),
-        dict(step_rule="backtracking"),
-        dict(quasi_newton=0, step_rule="backtracking"),
+        dict(direction=FletcherReeves()),
+        dict(direction=ProjectedGradient()),
+        dict(step_rule=BacktrackingStep()),
+        dict(direction=FletcherReeves(), step_rule=BacktrackingStep()),
     ],
     ids=["conjugate-gradient", "plain-gradient", "backtracking", "cg-backtracking"],
 )
@@ -321,7 +336,7 @@ def test_vmap_over_perturbed_problems_equals_loop():
     batch = eqx.filter_vmap(_hs71)(radius2, level)
     x0 = jnp.broadcast_to(X0_HS71, (16, 4))
     sols = _solve_batch(batch, x0)
-    assert sols.x.shape == (16, 4) and sols.status._value.shape == (16,)
+    assert sols.x.shape == (16, 4) and sols.code.shape == (16,)
     assert np.all(np.asarray(sols.success))
     for i in range(16):
         single = _solve_one(_hs71(radius2[i], level[i]), X0_HS71)
@@ -348,14 +363,14 @@ def test_vmap_over_perturbed_problems_equals_loop():
 
 
 def test_named_batch_axis_gives_the_same_batch():
-    # ESGRA(batch_axis=...) only changes how the restoration's re-linearisation is compiled under vmap
+    # Nested(batch_axis=...) only changes how the restoration's re-linearisation is compiled under vmap
     # (a branch over the batch instead of a per-case select); each case still uses its own Jacobian, so
     # the cases follow the same iterations as without it, to round-off.
     radius2 = jnp.linspace(39.0, 41.0, 6)
     level = jnp.linspace(24.0, 26.0, 6)
     batch = eqx.filter_vmap(_hs71)(radius2, level)
     x0 = jnp.broadcast_to(X0_HS71, (6, 4))
-    named = dataclasses.replace(SOLVER, batch_axis="cases")
+    named = dataclasses.replace(SOLVER, loop=Nested(batch_axis="cases"))
     plain = eqx.filter_vmap(lambda n, x: minimize(n, x, SOLVER, throw=False))(batch, x0)
     sols = eqx.filter_vmap(lambda n, x: minimize(n, x, named, throw=False), axis_name="cases")(batch, x0)
     assert np.all(np.asarray(sols.success))
@@ -381,7 +396,7 @@ def test_throw_inside_jit_raises_with_the_status_message():
         jax.block_until_ready(solve(x0))
 
 
-FLAT = dataclasses.replace(SOLVER, loop="flat")
+FLAT = dataclasses.replace(SOLVER, loop=Flat())
 
 
 @eqx.filter_jit
@@ -413,7 +428,7 @@ def test_flat_batch_equals_single_solves():
     level = jnp.array([24.0, 700.0, 25.0, 25.5, 700.0, 26.0])
     batch = eqx.filter_vmap(_hs71)(radius2, level)
     x0 = jnp.broadcast_to(X0_HS71, (6, 4))
-    batched = dataclasses.replace(FLAT, batch_axis="cases")
+    batched = dataclasses.replace(FLAT, loop=Flat(batch_axis="cases"))
     sols = eqx.filter_vmap(lambda n, x: minimize(n, x, batched, throw=False), axis_name="cases")(batch, x0)
     for i in range(6):
         single = _solve_one(_hs71(radius2[i], level[i]), X0_HS71)
@@ -435,7 +450,7 @@ def test_bad_loop_option_is_refused():
 # One trial step per cycle (and halving only) leaves no room to adjust a poor step: on HS43 some cycles
 # reject their only trial, so without the fallback the solve stops there, and with it those cycles are
 # retried along the projected gradient.
-ONE_TRIAL = ESGRA(eps_q=1e-12, max_cycles=200, max_restorations=1, step_rule="backtracking")
+ONE_TRIAL = ESGRA(eps_q=1e-12, max_cycles=200, max_restorations=1, step_rule=BacktrackingStep())
 
 
 def test_fallback_retries_a_failed_cycle_along_the_gradient():
@@ -448,17 +463,17 @@ def test_fallback_retries_a_failed_cycle_along_the_gradient():
     assert _close_to_optimum(float(with_fallback.objective), p.f_star)
     # The same start without the safeguard stops at the first rejected cycle, feasible but not optimal.
     assert not bool(without.success)
-    assert int(without.code) in (int(Status.step_failed._value), int(Status.step_restoration_failed._value))
+    assert bool((without.status == Status.step_failed) | (without.status == Status.step_restoration_failed))
     assert int(without.fallbacks) == 0 and float(without.P) <= ONE_TRIAL.eps_p
     assert float(without.Q) > ONE_TRIAL.eps_q
 
 
 def test_flat_loop_follows_the_nested_loop_through_fallbacks():
-    # The fallback lives in the pieces both loops share (_cycle_end, _step_size), so the flat loop must
+    # The fallback lives in the pieces both loops share (cycle_end, first_trial), so the flat loop must
     # take the nested loop's cycles, fallbacks and restoration steps; round-off only, as above.
     nlp, x0 = shared_nlp(problem("HS43"))
     nested = minimize(nlp, x0, ONE_TRIAL, throw=False)
-    flat = minimize(nlp, x0, dataclasses.replace(ONE_TRIAL, loop="flat"), throw=False)
+    flat = minimize(nlp, x0, dataclasses.replace(ONE_TRIAL, loop=Flat()), throw=False)
     assert int(nested.fallbacks) >= 1
     assert int(flat.code) == int(nested.code)
     assert int(flat.iterations) == int(nested.iterations)
@@ -495,3 +510,59 @@ def test_nonfinite_constraints_at_the_guess_are_named():
 def test_fallback_option_is_checked():
     with pytest.raises(ValueError, match="fallback"):
         ESGRA(fallback="gradient")
+
+
+# ------------------------------------------------------------------------- strategies and the status
+
+
+def test_default_strategies_are_todays_algorithm():
+    solver = ESGRA()
+    assert solver.direction == LBFGS(memory=8)
+    assert solver.step_rule == QuadraticStep()
+    assert solver.gram == StructuredGram()
+    assert solver.loop == Nested() and solver.batch_axis is None
+    assert dataclasses.replace(solver, loop=Flat(batch_axis="cases")).batch_axis == "cases"
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: ESGRA(direction="lbfgs"), r"ESGRA\(direction='lbfgs'\): use LBFGS\(\), FletcherReeves\(\)"),
+        (lambda: ESGRA(direction=8), r"ESGRA\(direction=8\)"),
+        (lambda: ESGRA(step_rule="quadratic"), r"ESGRA\(step_rule='quadratic'\): use QuadraticStep\(\)"),
+        (lambda: ESGRA(step_rule=LBFGS()), r"use QuadraticStep\(\) or BacktrackingStep\(\)"),
+        (lambda: ESGRA(gram=True), r"ESGRA\(gram=True\): use StructuredGram\(\) or DenseGram\(\)"),
+        (lambda: ESGRA(loop="flat"), r"ESGRA\(loop='flat'\): use Nested\(\) or Flat\(\)"),
+        (lambda: LBFGS(memory=0), r"LBFGS\(memory=0\) must be a positive integer.*FletcherReeves\(\)"),
+        (lambda: LBFGS(memory=2.5), r"LBFGS\(memory=2.5\)"),
+        (lambda: LBFGS(memory=True), r"LBFGS\(memory=True\)"),
+        (lambda: Flat(batch_axis=""), r"Flat\(batch_axis=''\) must be None or the name of a vmap axis"),
+        (lambda: Nested(batch_axis=3), r"Nested\(batch_axis=3\)"),
+    ],
+)
+def test_bad_strategies_are_refused(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_dense_gram_follows_the_structured_iterations_without_a_structure():
+    # The HS problems supply no block structure, so StructuredGram() falls back to the dense Cholesky:
+    # the same program and the same iterates as DenseGram().
+    nlp, x0 = _nlp(problem("HS71"))
+    a = minimize(nlp, x0, SOLVER, throw=False)
+    b = minimize(nlp, x0, dataclasses.replace(SOLVER, gram=DenseGram()), throw=False)
+    assert int(a.iterations) == int(b.iterations)
+    assert int(a.jacobian_evaluations) == int(b.jacobian_evaluations)
+    assert float(a.objective) == float(b.objective)
+
+
+def test_status_works_through_its_own_methods():
+    sol = _solved("HS71")
+    assert isinstance(sol.status, Status)
+    assert bool(sol.status == Status.converged) and not bool(sol.status != Status.converged)
+    assert Status[sol.status] == Status[Status.converged] == sol.message
+    picked = Status.where(jnp.asarray(False), Status.converged, Status.step_failed)
+    assert bool(picked == Status.step_failed)
+    # Threaded as an error: the message is the member's.
+    with pytest.raises(Exception, match="gradient step failed"):
+        jax.block_until_ready(Status.step_failed.error_if(jnp.zeros(()), jnp.asarray(True)))

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from stagejax.nlp import ESGRA, minimize
-from stagejax.nlp._esgra import _factorize, _Functions
+from stagejax.nlp._augmented import Augmented
+from stagejax.nlp._gram_solver import DenseGram, StructuredGram, factorize
 from stagejax.nlp._gram import gram_structure, structured_gram
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
 from stagejax.transcription import transcribe
@@ -20,7 +21,7 @@ from stagejax.transcription import transcribe
 def vlm1_jacobian(request):
     tp = transcribe(vlm1_problem("1"), vlm1_transcription(request.param, 4))
     z0 = tp.guess()
-    fn = _Functions(tp.nlp, z0.shape[0], tp.num_eq, tp.num_ineq, z0.dtype)
+    fn = Augmented(tp.nlp, z0.shape[0], tp.num_eq, tp.num_ineq, z0.dtype)
     z = jnp.concatenate([z0, jnp.maximum(-fn.ineq(z0), 0.0)])
     return fn, jax.jit(fn.jacobian)(z)
 
@@ -42,8 +43,8 @@ def test_structured_solves_match_dense(vlm1_jacobian):
     m = jac.shape[0]
     # Hold a few variables (a state, a global column, a slack) as ESGRA's active set would.
     free = jnp.ones(jac.shape[1], bool).at[jnp.array([3, 40, jac.shape[1] - 1])].set(False)
-    structured = _factorize(jac, free, 1e-14, fn.structure)
-    dense = _factorize(jac, free, 1e-14, None)
+    structured = factorize(jac, free, 1e-14, StructuredGram(), fn.structure)
+    dense = factorize(jac, free, 1e-14, DenseGram())
     af = np.asarray(jac * free)
     scale = np.asarray(structured.scale)
     scaled = scale[:, None] * (af @ af.T) * scale[None, :] + 1e-14 * np.eye(m)
@@ -87,7 +88,7 @@ def test_structured_and_dense_esgra_agree():
     tp = transcribe(vlm1_problem("nominal"), vlm1_transcription("collocation", 4))
     z0 = tp.guess()
     a = minimize(tp.nlp, z0, solver=ESGRA(eps_q=1e-8))
-    b = minimize(tp.nlp, z0, solver=ESGRA(eps_q=1e-8, structured=False))
+    b = minimize(tp.nlp, z0, solver=ESGRA(eps_q=1e-8, gram=DenseGram()))
     assert bool(a.success) and bool(b.success)
     np.testing.assert_allclose(float(a.objective), float(b.objective), rtol=1e-9)
     np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-6)

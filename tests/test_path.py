@@ -14,7 +14,8 @@ import pytest
 from helpers.reference_problems import free_guess, two_phase_problem
 
 import stagejax as sj
-from stagejax.nlp._esgra import _factorize, _Functions
+from stagejax.nlp._augmented import Augmented
+from stagejax.nlp._gram_solver import DenseGram, StructuredGram, factorize
 from stagejax.problem import Free, Phase, Problem
 from stagejax.scenarios.textbook import brachistochrone as B
 from stagejax.transcription import transcribe
@@ -107,7 +108,7 @@ def test_path_rows_sit_in_the_gram_band_and_the_structured_solve_is_exact(linked
     # as tests/test_gram.py does; the dense Cholesky reaches ~1e-15 here, the structured solve within
     # a few orders of it (its Woodbury step loses about cond(B) eps): 1e-10.
     tp, z = linked
-    fn = _Functions(tp.nlp, z.shape[0], tp.num_eq, tp.num_ineq, z.dtype)
+    fn = Augmented(tp.nlp, z.shape[0], tp.num_eq, tp.num_ineq, z.dtype)
     assert fn.structure is not None
     banded = set(np.asarray(tp.structure.banded_rows).ravel().tolist())
     start = tp.path.eq_start
@@ -121,8 +122,8 @@ def test_path_rows_sit_in_the_gram_band_and_the_structured_solve_is_exact(linked
     za = jnp.concatenate([z, jnp.maximum(-fn.ineq(z), 0.0) + 0.1])
     jac = jax.jit(fn.jacobian)(za)
     free = jnp.ones(jac.shape[1], bool)
-    structured = _factorize(jac, free, 1e-14, fn.structure)
-    dense_factor = _factorize(jac, free, 1e-14, None)
+    structured = factorize(jac, free, 1e-14, StructuredGram(), fn.structure)
+    dense_factor = factorize(jac, free, 1e-14, DenseGram())
     scale = np.asarray(structured.scale)
     a = np.asarray(jac)
     scaled = scale[:, None] * (a @ a.T) * scale[None, :] + 1e-14 * np.eye(a.shape[0])

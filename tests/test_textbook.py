@@ -37,7 +37,9 @@ def test_goddard_cops():
     # quasi-Newton direction stops at 1e-3 from the optimum (benchmarks/textbook.py); the conjugate-
     # gradient direction converges.
     sol = sj.solve(
-        G.goddard_problem(), sj.HermiteSimpson(segments=50), sj.ESGRA(max_cycles=500, quasi_newton=0)
+        G.goddard_problem(),
+        sj.HermiteSimpson(segments=50),
+        sj.ESGRA(max_cycles=500, direction=sj.FletcherReeves()),
     )
     assert sol.success, sol.result.message
     h = float(sol.trajectory.phases[0].x[-1, 0])

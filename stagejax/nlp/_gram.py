@@ -35,7 +35,7 @@ from jaxtyping import Array
 
 from ._linalg import cho_solve, cholesky, solve_lower
 
-__all__ = ["GramStructure", "gram_structure"]
+__all__ = ["GramStructure", "StructuredFactor", "augment", "gram_structure", "structured_gram"]
 
 
 class GramStructure(eqx.Module):
@@ -204,8 +204,8 @@ def _m11_solve(Li, Ls, g1, w, c_chol, v):
     return x - w @ cho_solve(c_chol, g1.T @ x)
 
 
-class StructuredGram(eqx.Module):
-    """Solver for (A A^T + ridge I) y = r by the block structure (see the module docstring)."""
+class StructuredFactor(eqx.Module):
+    """Factorisation for (A A^T + ridge I) y = r by the block structure (see the module docstring)."""
 
     banded_rows: Array
     border_rows: Array
@@ -236,7 +236,7 @@ class StructuredGram(eqx.Module):
         return y[:, 0] if vector else y
 
 
-def structured_gram(a, structure: GramStructure, ridge) -> StructuredGram:
+def structured_gram(a, structure: GramStructure, ridge) -> StructuredFactor:
     """Factor A A^T + ridge I (a: (m, N), rows already scaled, held columns already zeroed).
 
     `structure.border_rows` must list every row outside `structure.banded_rows` (the solver appends
@@ -275,7 +275,7 @@ def structured_gram(a, structure: GramStructure, ridge) -> StructuredGram:
     x12 = _m11_solve(Li, Ls, g1, w, c_chol, m12)
     schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - m12.T @ x12
     s_chol = cholesky(0.5 * (schur + schur.T))
-    return StructuredGram(rows, border, Li, Ls, g1, w, c_chol, m12, x12, s_chol)
+    return StructuredFactor(rows, border, Li, Ls, g1, w, c_chol, m12, x12, s_chol)
 
 
 def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructure:

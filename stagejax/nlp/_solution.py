@@ -45,6 +45,12 @@ class Status(eqx.Enumeration):
     )
 
 
+def _codes(status: Status) -> np.ndarray:
+    # The member's index into `Status`: equinox offers an item's messages (`Status[item]`, one string even
+    # for a batch) but no accessor for its integer code, which a batch of messages and `code` need.
+    return np.asarray(status._value)
+
+
 class Multipliers(eqx.Module):
     """Lagrange multipliers at the returned point.
 
@@ -131,7 +137,7 @@ class Solution(eqx.Module):
     def summary(self) -> str | np.ndarray:
         """The status message with the numbers behind it (P against eps_P, Q against eps_Q, the cycles,
         the last step tried, the quasi-Newton fallbacks); an array of them for a batch; only outside jit."""
-        codes = np.asarray(self.status._value)
+        codes = _codes(self.status)
         fields = (self.P, self.Q, self.iterations, self.step, self.step_limit, self.fallbacks)
         numbers = [np.asarray(a) for a in fields]
 
@@ -151,7 +157,7 @@ class Solution(eqx.Module):
     @property
     def message(self) -> str | np.ndarray:
         """The status message (an array of messages for a batch); only outside jit."""
-        codes = np.asarray(self.status._value)
+        codes = _codes(self.status)
         if codes.ndim == 0:
             return Status._index_to_message[int(codes)]
         return np.vectorize(lambda c: Status._index_to_message[int(c)])(codes)

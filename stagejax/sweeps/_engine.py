@@ -19,7 +19,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._cache import compile_program
 from .._solve import simulate
-from ..nlp import ESGRA, Multipliers, minimize
+from ..nlp import ESGRA, Flat, Multipliers, minimize
 from ..physics import orbit_of
 from ._sensitivity import payload_gradient
 from ._values import VehicleValues, find_vehicle, find_vehicle_data, set_vehicle_values
@@ -133,8 +133,8 @@ def _lanes(size: int) -> int:
 
 def _batch(tp, values: VehicleValues, z0, solver: ESGRA) -> CaseResult:
     # ESGRA's flat loop with the batch axis named: the cases do not wait for each other's nested loops,
-    # and the re-linearisations are batched (ESGRA.loop, ESGRA.batch_axis).
-    solver = dataclasses.replace(solver, batch_axis=_BATCH_AXIS, loop="flat")
+    # and the re-linearisations are batched (ESGRA.loop = Flat(batch_axis=...)).
+    solver = dataclasses.replace(solver, loop=Flat(batch_axis=_BATCH_AXIS))
     vmapped = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
     size = z0.shape[0]
     lanes = _lanes(size)
