@@ -25,6 +25,7 @@ import time
 
 
 def cases(quick: bool):
+    from stagejax.nlp import FletcherReeves
     from stagejax.scenarios.textbook import brachistochrone as B
     from stagejax.scenarios.textbook import delta3 as D
     from stagejax.scenarios.textbook import goddard as G
@@ -51,7 +52,7 @@ def cases(quick: bool):
             G.goddard_problem,
             None,
             25 * fine,
-            {"direction": sj.FletcherReeves()},
+            {"direction": FletcherReeves()},
             height,
             G.PUBLISHED_HEIGHT,
         ),

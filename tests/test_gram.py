@@ -11,8 +11,8 @@ import pytest
 
 from stagejax.nlp import ESGRA, minimize
 from stagejax.nlp._augmented import Augmented
-from stagejax.nlp._gram_solver import DenseGram, StructuredGram, factorize
 from stagejax.nlp._gram import gram_structure, structured_gram
+from stagejax.nlp._gram_solver import DenseGram, StructuredGram, factorize
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
 from stagejax.transcription import transcribe
 
