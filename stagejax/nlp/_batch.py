@@ -42,7 +42,7 @@ def branch(batch_axis: str | None, pred, true_fn, false_fn):
     some = lax.psum(pred.astype(jnp.int32), batch_axis) > 0
 
     def chosen():  # the select too runs only when some case takes the branch
-        return jax.tree.map(lambda a, b: jnp.where(pred, a, b), true_fn(), false_fn())
+        return select(pred, true_fn(), false_fn())
 
     return lax.cond(some, chosen, false_fn)
 
