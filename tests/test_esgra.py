@@ -515,7 +515,7 @@ def test_fallback_option_is_checked():
 # ------------------------------------------------------------------------- strategies and the status
 
 
-def test_default_strategies_are_todays_algorithm():
+def test_default_strategies():
     solver = ESGRA()
     assert solver.direction == LBFGS(memory=8)
     assert solver.step_rule == QuadraticStep()
