@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ..nlp import ESGRA, Status
+from ..nlp import ESGRA, Status, status_code
 from ..sweeps import compile_case
 from ._vehicle_values import SCALE_NAME, VehicleValues, find_vehicle
 from .vehicle_data import VehicleData
@@ -163,7 +163,7 @@ def optimize_propellant_scale(
         merit=history["merit"][-1],
         payload_kg=history["payload_kg"][-1],
         liftoff_kg=float(result.outputs["liftoff_kg"]),
-        converged=bool(result.status == int(Status.converged._value)),
+        converged=bool(result.status == status_code(Status.converged)),
         history={k: np.asarray(v) for k, v in history.items()},
     )
 

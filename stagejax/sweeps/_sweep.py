@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from .._cache import fingerprint
-from ..nlp import ESGRA, Status
+from ..nlp import ESGRA, Status, status_code, status_message
 from ._engine import CaseResult, compile_batch, compile_case, gather
 from ._family import AbstractFamily, as_family
 from ._table import case_table, table_columns, write_tables
@@ -196,7 +196,7 @@ def _base_solve(family, solver, folder, write):
         if code != _converged():
             print(
                 "sweep: warning: the nominal solve did not converge "
-                f"({Status._index_to_message[code]}); warm-starting from it anyway",
+                f"({status_message(code)}); warm-starting from it anyway",
                 file=sys.stderr,
             )
     nominal = {"objective": float(stored["objective"])}
@@ -207,7 +207,7 @@ def _base_solve(family, solver, folder, write):
 
 
 def _converged() -> int:
-    return int(Status.converged._value)  # the integer code stored in the checkpoints
+    return status_code(Status.converged)
 
 
 def sweep(

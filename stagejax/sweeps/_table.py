@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..nlp import Status
+from ..nlp import Status, status_code, status_message
 
 _OUTPUT = "outputs."
 
@@ -42,7 +42,7 @@ def table_columns(names: tuple[str, ...], merged: dict[str, np.ndarray], table: 
 def case_table(names: tuple[str, ...], cases: np.ndarray, merged: dict[str, np.ndarray]) -> dict:
     """Column name -> (N,) array of the merged batch records (see `table_columns`)."""
     codes = merged["status"].astype(int)
-    converged = int(Status.converged._value)  # the integer code the batches store
+    converged = status_code(Status.converged)
     table: dict[str, np.ndarray] = {"case": np.arange(cases.shape[0])}
     for j, name in enumerate(names):
         table[name] = cases[:, j]
@@ -53,7 +53,7 @@ def case_table(names: tuple[str, ...], cases: np.ndarray, merged: dict[str, np.n
     for j, name in enumerate(names):
         table[f"dobjective_d{name}"] = merged["sensitivities"][:, j]
     table["cycles"] = merged["cycles"].astype(int)
-    table["status"] = np.array([Status._index_to_message[int(c)] for c in codes], dtype=object)
+    table["status"] = np.array([status_message(c) for c in codes], dtype=object)
     table["converged"] = codes == converged
     table["P"] = merged["P"]
     table["Q"] = merged["Q"]
