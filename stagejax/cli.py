@@ -2,6 +2,7 @@
 
     stagejax solve vlm1 [--scenario {nominal,1,2}] [--transcription {collocation,shooting}] [--segments N]
                         [--out DIR] [--json FILE] [--free-attitude] [--data FILE]
+                        [--max-q PA] [--max-axial-g G]
     stagejax calibrate vlm1 [--transcription ...] [--segments N] [--target-payload KG] [--dry-run]
                             [--data FILE]
     stagejax report vlm1 [--out DIR] [--segments N] [--data FILE]
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import math
 import re
 import sys
 import threading
@@ -54,6 +56,40 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _limit(option: str, unit: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value) or value <= 0.0:
+            raise argparse.ArgumentTypeError(
+                f"{option} must be a positive finite number [{unit}]; got {text!r}. Give the limit in "
+                f"{unit}, or leave {option} out for no limit"
+            )
+        return value
+
+    return parse
+
+
+def add_limit_options(p: argparse.ArgumentParser) -> None:
+    """The structural-limit options of a VLM-1 solve or sweep: --max-q PA and --max-axial-g G."""
+    p.add_argument(
+        "--max-q",
+        type=_limit("--max-q", "Pa"),
+        default=None,
+        metavar="PA",
+        help="limit the dynamic pressure 1/2 rho |V_air|^2 [Pa] in the atmospheric phases (default none)",
+    )
+    p.add_argument(
+        "--max-axial-g",
+        type=_limit("--max-axial-g", "g0"),
+        default=None,
+        metavar="G",
+        help="limit the axial load factor (thrust - drag) / (m g0) in the burning phases (default none)",
+    )
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("problem", choices=PROBLEMS, help="the problem (only VLM-1 for now)")
     p.add_argument(
@@ -90,6 +126,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="free piecewise-linear pitch and yaw in the exo-atmospheric phases",
     )
+    add_limit_options(solve)
 
     cal = sub.add_parser(
         "calibrate", help="calibrate ms3 so that the nominal optimum payload is the paper's 129.0 kg"
@@ -120,7 +157,7 @@ def _load_data(path: Path | None):
         raise _UsageError(f"data file: {err}") from err
 
 
-def _solve_case(scenario, transcription, segments, data, free_attitude=False):
+def _solve_case(scenario, transcription, segments, data, free_attitude=False, max_q=None, max_axial_g=None):
     from . import _cache
     from ._solve import simulate
     from .report import summarize
@@ -129,10 +166,18 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False):
     with _cache.recorded_programs(programs):
         try:
             # Building the problem is cheap and is where inconsistent data (e.g. a stage count) is refused.
-            problem = vlm1_problem(scenario, data=data, free_attitude=free_attitude)
+            problem = vlm1_problem(
+                scenario, data=data, free_attitude=free_attitude, max_q=max_q, max_axial_g=max_axial_g
+            )
         except ValueError as err:
             raise _UsageError(f"data file: {err}") from err
-        print(f"solving VLM-1 {scenario} / {transcription}, {segments} segments per phase ...", flush=True)
+        limits = [f"{name} {value:g}" for name, value in (("max q", max_q), ("max axial g", max_axial_g))]
+        limits = [text for text, value in zip(limits, (max_q, max_axial_g), strict=True) if value is not None]
+        print(
+            f"solving VLM-1 {scenario} / {transcription}, {segments} segments per phase"
+            f"{', ' + ', '.join(limits) if limits else ''} ...",
+            flush=True,
+        )
         solution = solve_vlm1(
             scenario, transcription, segments, data=data, free_attitude=free_attitude, problem=problem
         )
@@ -154,7 +199,13 @@ def _cmd_solve(args) -> int:
     threading.Thread(target=_preload_matplotlib, daemon=True).start()
     data = _load_data(args.data)
     solution, resim, summary = _solve_case(
-        args.scenario, args.transcription, args.segments, data, args.free_attitude
+        args.scenario,
+        args.transcription,
+        args.segments,
+        data,
+        args.free_attitude,
+        max_q=args.max_q,
+        max_axial_g=args.max_axial_g,
     )
     print()
     print(case_report(summary))

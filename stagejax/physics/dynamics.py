@@ -72,23 +72,58 @@ class AscentDynamics(eqx.Module):
                 f"AscentDynamics: the parameter dict p needs 'kc' (payload factor); got keys {sorted(p)}"
             )
         R, lat = x[0], x[2]
-        dmp = x[6:]
         pitch, yaw = u[0], u[1]
-
-        mass = self.vehicle.mass(dmp, self.vehicle.sizing_from(p), p["kc"], self.attached)
-        axis = body_axis(pitch, yaw)
-        thrust = jnp.sum(self.burning * self.vehicle.thrust_vac)
-
-        # The atmosphere is evaluated at a harmless altitude when aerodynamics are off, so that a coast far
-        # outside the atmosphere table cannot leak a NaN into the value or the gradient through 0 * NaN.
-        aero = self.aero_on > 0.0
-        altitude = jnp.where(aero, R - self.earth.radius, 0.0)
-        atmosphere = us1976(altitude)
-        drag = self.aero_on * self.vehicle.aero.axial_force(
-            atmosphere.density, air_velocity(self.earth, x), atmosphere.speed_of_sound
-        )
-
-        accel = j2_gravity(self.earth, R, lat) + ((thrust - drag) / mass) * axis
+        mass, thrust, drag = self._axial_forces(x, p)
+        accel = j2_gravity(self.earth, R, lat) + ((thrust - drag) / mass) * body_axis(pitch, yaw)
         return jnp.concatenate(
             [local_frame_rates(self.earth, x[:6], accel), self.vehicle.mass_flow(self.earth.g0, self.burning)]
         )
+
+    def _atmosphere(self, x: Array):
+        # The atmosphere is evaluated at a harmless altitude when aerodynamics are off, so that a coast far
+        # outside the atmosphere table cannot leak a NaN into the value or the gradient through 0 * NaN.
+        altitude = jnp.where(self.aero_on > 0.0, x[0] - self.earth.radius, 0.0)
+        return us1976(altitude)
+
+    def _axial_forces(self, x: Array, p: Mapping[str, ArrayLike]) -> tuple[Array, Array, Array]:
+        """(mass [kg], vacuum thrust [N], axial aerodynamic force [N]) at state x (paper Eqs. 10-13, 18)."""
+        mass = self.vehicle.mass(x[6:], self.vehicle.sizing_from(p), p["kc"], self.attached)
+        thrust = jnp.sum(self.burning * self.vehicle.thrust_vac)
+        atmosphere = self._atmosphere(x)
+        drag = self.aero_on * self.vehicle.aero.axial_force(
+            atmosphere.density, air_velocity(self.earth, x), atmosphere.speed_of_sound
+        )
+        return mass, thrust, drag
+
+    def dynamic_pressure(self, x: ArrayLike) -> Array:
+        """Dynamic pressure q = 1/2 rho |V_A|^2 [Pa] at x, the factor of the force of paper Eq. 12.
+
+        rho is the US 1976 density at the equatorial altitude R - R_E and V_A the air-relative velocity of
+        Eq. 13 (docs/model.md, Forces). Zero in a phase without aerodynamics (`aero_on` = 0), where the
+        model has no atmosphere.
+
+        Arguments:
+            x: (6 + S,) state.
+
+        Returns:
+            scalar q [Pa].
+        """
+        x = jnp.asarray(x)
+        rho = self._atmosphere(x).density
+        return self.aero_on * 0.5 * rho * jnp.sum(jnp.square(air_velocity(self.earth, x)))
+
+    def axial_load_factor(self, x: ArrayLike, p: Mapping[str, ArrayLike]) -> Array:
+        """Sensed axial acceleration in units of g0: (T_vac - D) / (m g0) [-] (paper Eqs. 10-12, 18).
+
+        Thrust and axial aerodynamic force both act along the body axis, so this is what an accelerometer
+        on the axis reads (gravity is not sensed); it does not depend on the attitude.
+
+        Arguments:
+            x: (6 + S,) state.
+            p: the parameter dict ("kc", and the sizing factors "k1", "k2", ...).
+
+        Returns:
+            scalar load factor [-].
+        """
+        mass, thrust, drag = self._axial_forces(jnp.asarray(x), p)
+        return (thrust - drag) / (mass * self.earth.g0)

@@ -251,8 +251,52 @@ def propellant_figure(
     return [_save(fig, Path(out_dir) / f"{name}.png")]
 
 
+def loads_figure(
+    solution, out_dir: str | Path, name: str = "vlm1", resim=None, limits=None, title: str = ""
+) -> list[Path]:
+    """Dynamic pressure q(t) and axial load factor n(t) of the re-simulated optimum, with the limits.
+
+    Arguments:
+        solution: an `OCPSolution` of an ascent problem.
+        out_dir: output folder (created).
+        name: file-name prefix; the file is `<name>_loads.png`.
+        resim: its `Resimulation`; default `simulate(problem, solution)`.
+        limits: {"max_q_pa": ..., "max_axial_g": ...} (None: no line); default the problem's limits.
+        title: text prefixed to the figure's title (e.g. the case).
+
+    Returns:
+        The one path written.
+    """
+    from .._solve import simulate
+    from ..scenarios.ascent import problem_limits
+    from .json_io import load_histories
+
+    resim = simulate(solution.problem, solution) if resim is None else resim
+    limits = problem_limits(solution.problem) if limits is None else limits
+    loads = load_histories(solution.problem, resim, solution.trajectory.p)
+    end_times = [float(t) for t in np.asarray(solution.trajectory.phase_end_times)]
+    t = np.concatenate(loads["t_s"])
+    fig, axes = _figure(2, 1, size=(7.0, 6.0))
+    for ax, key, limit, factor, ylabel in (
+        (axes[0, 0], "q_pa", limits.get("max_q_pa"), 1e-3, "dynamic pressure q [kPa]"),
+        (axes[1, 0], "axial_g", limits.get("max_axial_g"), 1.0, "axial load factor (T - D) / (m g0) [-]"),
+    ):
+        y = np.concatenate(loads[key]) * factor
+        ax.plot(t, y, **_OPT, label="optimum (re-simulated)")
+        if limit is not None:
+            ax.axhline(limit * factor, color="C3", lw=1.2, ls="--", label=f"limit {limit * factor:g}")
+        _phase_lines(ax, end_times)
+        _style(ax, "time [s]", ylabel)
+        ax.set_xlim(0.0, end_times[-1] * 1.01)
+        ax.legend(fontsize=8, frameon=False)
+    axes[0, 0].set_title(f"{title}{': ' if title else ''}Structural loads", fontsize=10)
+    return [_save(fig, Path(out_dir) / f"{name}_loads.png")]
+
+
 def case_figures(solution, summary: Mapping[str, Any], out_dir: str | Path, resim=None) -> list[Path]:
-    """All figures of one case: trajectory figures and convergence figures, named after the case."""
+    """All figures of one case: trajectory, loads and convergence figures, named after the case."""
     name = f"vlm1_{summary['scenario']}_{summary['transcription']}"
     paths = trajectory_figures(solution, out_dir, name, resim=resim, title=_case_label(summary))
+    limits = {key: summary.get(key) for key in ("max_q_pa", "max_axial_g")}
+    paths += loads_figure(solution, out_dir, name, resim=resim, limits=limits, title=_case_label(summary))
     return paths + convergence_figures([summary], out_dir, name)

@@ -48,6 +48,10 @@ REQUIRED_KEYS = (
     "propellant_margins_kg",
     "yaw_branch",
     "history",
+    "max_q_pa",
+    "max_axial_g",
+    "resim_max_q_pa",
+    "resim_max_axial_g",
 )
 
 
@@ -129,6 +133,32 @@ def _summary_numbers(data, p, x_final, x_resim) -> dict:
     }
 
 
+def _loads(problem, phases, p):
+    from ..scenarios.ascent import flight_loads
+
+    loads = flight_loads(problem, phases, p)
+    return {key: [phase[key] for phase in loads] for key in ("q_pa", "axial_g")}
+
+
+def load_histories(problem, resim, p) -> dict[str, list[np.ndarray]]:
+    """Dynamic pressure [Pa] and axial load factor [-] at the re-simulation's saved points, per phase.
+
+    Arguments:
+        problem: the ascent problem.
+        resim: its `Resimulation` (saved points: `simulate(..., points=)` per phase, 201 by default).
+        p: the parameter dict of the solution.
+
+    Returns:
+        {"t_s": [...], "q_pa": [...], "axial_g": [...]}, one (k,) array per phase.
+    """
+    from .._cache import compile_program
+
+    args = (problem, list(resim.phases), p)
+    loads = jax.tree.map(np.asarray, compile_program("ascent_loads", _loads, *args)(*args))
+    loads["t_s"] = [np.asarray(h.t) for h in resim.phases]
+    return loads
+
+
 def _problem_data(problem):
     # The VLM-1 constraints carry the vehicle data they were built from; reading it there keeps the
     # summary consistent with a solve from a non-default data file.
@@ -152,7 +182,10 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         transcription's last node (`final`) and from the re-simulation (`resim_final`) against the target,
         NLP size, phase end times [s], propellant margins mp - burnt at the burnout of each stage whose
         burn is optimised (~0 when Eq. 22 is active), the branch of the launch yaw ("north"/"south" of
-        east), and the per-cycle history of P, Q and the payload.
+        east), and the per-cycle history of P, Q and the payload; the structural limits of the problem
+        (`max_q_pa`, `max_axial_g`, None where absent) and the largest dynamic pressure and axial load
+        factor of the re-simulation at its saved points (201 per phase by default) with their times
+        (`resim_max_q_pa`, `resim_max_axial_g`, `..._time_s`).
     """
     from .._solve import history_arrays, simulate
     from ..scenarios.vehicle_data import load_vehicle_data
@@ -186,6 +219,10 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
     history = history_arrays(solution.result)
     segments = sorted(set(layout.segments))
     resim_eq = np.asarray(resim.equality, dtype=float)
+    from ..scenarios.ascent import problem_limits
+
+    loads = load_histories(problem, resim, traj.p)
+    limits = problem_limits(problem)
     return {
         "scenario": str(scenario),
         "transcription": str(transcription),
@@ -214,6 +251,12 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         "resim_max_equality_residual": float(np.max(np.abs(resim_eq))) if resim_eq.size else 0.0,
         "resim_integrated": bool(np.all(np.asarray(resim.integrated))),
         "target": _target(numbers["target"]),
+        "max_q_pa": limits["max_q_pa"],
+        "max_axial_g": limits["max_axial_g"],
+        "resim_max_q_pa": float(max(np.max(q) for q in loads["q_pa"])),
+        "resim_max_q_time_s": _time_of_max(loads["t_s"], loads["q_pa"]),
+        "resim_max_axial_g": float(max(np.max(n) for n in loads["axial_g"])),
+        "resim_max_axial_g_time_s": _time_of_max(loads["t_s"], loads["axial_g"]),
         "phase_names": [ph.name for ph in traj.phases],
         "phase_end_times_s": [float(t) for t in np.asarray(traj.phase_end_times)],
         "propellant_margins_kg": margins,
@@ -225,6 +268,11 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
             "payload_kg": [-float(v) * mc_ref for v in history["f"]],
         },
     }
+
+
+def _time_of_max(times, values) -> float:
+    t, v = np.concatenate(times), np.concatenate(values)
+    return float(t[np.argmax(v)])
 
 
 def _plain(value):

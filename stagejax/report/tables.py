@@ -181,6 +181,34 @@ def solver_table(summary: Mapping[str, Any]) -> str:
     return f"{text}\nstatus: {summary['status']}"
 
 
+def loads_table(summary: Mapping[str, Any]) -> str:
+    """Largest dynamic pressure and axial load factor of the re-simulation beside the limits of the solve.
+
+    A summary without these keys (written before they existed) gives "-" cells.
+    """
+    rows = []
+    for label, key, limit, factor, fmt in (
+        ("max dynamic pressure [kPa]", "resim_max_q_pa", "max_q_pa", 1e-3, ".3f"),
+        ("max axial load factor [g0]", "resim_max_axial_g", "max_axial_g", 1.0, ".3f"),
+    ):
+        value, bound = summary.get(key), summary.get(limit)
+        at = summary.get(f"{key}_time_s")
+        rows.append(
+            (
+                label,
+                _num(None if value is None else value * factor, fmt),
+                _num(at, ".1f"),
+                "none" if bound is None else _num(bound * factor, fmt),
+                "-" if value is None or bound is None else _num(100.0 * (value / bound - 1.0), "+.3f"),
+            )
+        )
+    title = (
+        f"Structural loads (re-simulation), {SCENARIO_LABELS.get(summary['scenario'], summary['scenario'])}, "
+        f"{summary['transcription']}"
+    )
+    return format_table(("quantity", "this run", "at [s]", "limit", "vs limit [%]"), rows, title)
+
+
 def _launch_yaw(summary: Mapping[str, Any]) -> str:
     yaw = summary.get("launch_yaw_deg")
     branch = f"{summary['yaw_branch']} of east"
@@ -189,7 +217,8 @@ def _launch_yaw(summary: Mapping[str, Any]) -> str:
 
 def case_report(summary: Mapping[str, Any]) -> str:
     """All the tables of one case, separated by blank lines."""
-    return "\n\n".join([mass_table(summary), orbit_table(summary), solver_table(summary)])
+    tables = [mass_table(summary), orbit_table(summary), loads_table(summary), solver_table(summary)]
+    return "\n\n".join(tables)
 
 
 def _combined_rows(summaries: Sequence[Mapping[str, Any]]):

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..physics import air_flight_path_angle, orbit_of
+from ..physics.dynamics import AscentDynamics
 from ..physics.earth import Earth
 from ..problem import Constant, Free, GravityTurn, Linear, Parameter, Phase, Problem
 from .vehicle_data import VehicleData
@@ -57,6 +58,106 @@ class AirPathAngle(eqx.Module):
 
     def __call__(self, t, x, p):
         return air_flight_path_angle(self.earth, x)
+
+
+def check_limit(name: str, value, unit: str) -> float | None:
+    """A structural limit as a float, or None for no limit.
+
+    Arguments:
+        name: the option's name, for the message (e.g. "max_q").
+        value: the limit, or None.
+        unit: its unit, for the message.
+
+    Raises:
+        ValueError: for a limit that is not a positive finite number.
+    """
+    if value is None:
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if isinstance(value, bool) or not math.isfinite(number) or number <= 0.0:
+        raise ValueError(
+            f"{name} must be a positive finite number [{unit}]; got {value!r}. Give the limit in {unit}, "
+            f"or None (no limit)."
+        )
+    return number
+
+
+class StructuralLimits(eqx.Module):
+    """Path inequalities of one phase: dynamic pressure and axial load factor below their limits.
+
+    Rows, each scaled by its limit so that it is O(1): q / q_max - 1 <= 0 with q = 1/2 rho |V_A|^2
+    (docs/model.md, Forces: paper Eqs. 12-13), and n / n_max - 1 <= 0 with n = (T_vac - D) / (m g0) the
+    axial load factor. The limits are array leaves: a new value reuses the compiled program. A limit of
+    None has no row.
+
+    Arguments:
+        dynamics: the phase's `AscentDynamics` (its masks say whether it burns and feels the air).
+        max_q: the dynamic-pressure limit [Pa], or None.
+        max_axial_g: the axial load-factor limit [-], or None.
+    """
+
+    dynamics: AscentDynamics
+    max_q: jnp.ndarray | None
+    max_axial_g: jnp.ndarray | None
+
+    def __call__(self, t, x, u, p):
+        rows = []
+        if self.max_q is not None:
+            rows.append(self.dynamics.dynamic_pressure(x) / self.max_q - 1.0)
+        if self.max_axial_g is not None:
+            rows.append(self.dynamics.axial_load_factor(x, p) / self.max_axial_g - 1.0)
+        return jnp.stack(rows)
+
+
+def phase_limits(dynamics: AscentDynamics, aero: bool, burning: bool, max_q, max_axial_g):
+    """The `StructuralLimits` of one phase, or None where no limit applies.
+
+    q is limited where the model has aerodynamics (outside them it is zero in the model); the load
+    factor where a stage burns (in a coast it is -D / (m g0) <= 0).
+    """
+    q = jnp.asarray(max_q, dtype=float) if max_q is not None and aero else None
+    n = jnp.asarray(max_axial_g, dtype=float) if max_axial_g is not None and burning else None
+    if q is None and n is None:
+        return None
+    return StructuralLimits(dynamics, q, n)
+
+
+def problem_limits(problem: Problem) -> dict[str, float | None]:
+    """The structural limits of an ascent problem: {"max_q_pa": ..., "max_axial_g": ...}, None if absent."""
+    out = {"max_q_pa": None, "max_axial_g": None}
+    for phase in problem.phases:
+        limits = phase.path_ineq
+        if isinstance(limits, StructuralLimits):
+            for key, value in (("max_q_pa", limits.max_q), ("max_axial_g", limits.max_axial_g)):
+                if value is not None:
+                    out[key] = float(np.asarray(value))
+    return out
+
+
+def flight_loads(problem: Problem, phases, p) -> list[dict]:
+    """Dynamic pressure [Pa] and axial load factor [-] along sampled phase histories (traceable).
+
+    Arguments:
+        problem: an ascent problem (its phases' dynamics are `AscentDynamics`).
+        phases: per phase, a history with states `x` (k, n) (e.g. `Resimulation.phases`).
+        p: the parameter dict.
+
+    Returns:
+        Per phase, {"q_pa": (k,), "axial_g": (k,)}.
+    """
+    out = []
+    for phase, hist in zip(problem.phases, phases, strict=True):
+        dyn = phase.dynamics
+        out.append(
+            {
+                "q_pa": jax.vmap(dyn.dynamic_pressure)(hist.x),
+                "axial_g": jax.vmap(lambda x, dyn=dyn: dyn.axial_load_factor(x, p))(hist.x),
+            }
+        )
+    return out
 
 
 class AscentConstraints(eqx.Module):
@@ -129,6 +230,8 @@ def ascent_problem(
     propellant_sum: tuple[int, ...] = (),
     guess: AscentGuess = AscentGuess(),
     free_attitude: bool = False,
+    max_q: float | None = None,
+    max_axial_g: float | None = None,
 ) -> Problem:
     """A launch-vehicle ascent with staging optimization, from vehicle data with a phase table.
 
@@ -142,13 +245,20 @@ def ascent_problem(
         guess: the initial guess of the named angles of the phase table, the coast and kc.
         free_attitude: replace the linear pitch and yaw laws of the exo-atmospheric phases (no
             aerodynamics) by free piecewise-linear controls.
+        max_q: limit of the dynamic pressure 1/2 rho |V_A|^2 [Pa] in the phases with aerodynamics, or
+            None (no limit); a path inequality (`StructuralLimits`).
+        max_axial_g: limit of the axial load factor (T_vac - D) / (m g0) [-] in the burning phases, or
+            None (no limit).
 
     Returns:
         The Problem (objective: maximise kc).
 
     Raises:
-        ValueError: for an unknown sizing name or inconsistent phase data.
+        ValueError: for an unknown sizing name, inconsistent phase data, or a limit that is not a positive
+            finite number.
     """
+    max_q = check_limit("max_q", max_q, "Pa")
+    max_axial_g = check_limit("max_axial_g", max_axial_g, "g0")
     earth, vehicle = data.earth, data.vehicle
     n_stages = vehicle.n_stages
     sizable = [f"k{j + 1}" for j in range(n_stages) if data.stage_burn_times[j] is None]
@@ -204,8 +314,17 @@ def ascent_problem(
             bounds = _DURATION_BOUNDS
         else:
             duration, bounds = guess.coast_s, _DURATION_BOUNDS
+        dynamics = data.dynamics(row)
+        limits = phase_limits(dynamics, row.aero, row.burning > 0, max_q, max_axial_g)
         phases.append(
-            Phase(row.name, data.dynamics(row), tuple(laws), duration=duration, duration_bounds=bounds)
+            Phase(
+                row.name,
+                dynamics,
+                tuple(laws),
+                duration=duration,
+                duration_bounds=bounds,
+                path_ineq=limits,
+            )
         )
         t += duration
         if row.burning > 0:

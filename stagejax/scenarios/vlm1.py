@@ -31,6 +31,8 @@ def vlm1_problem(
     data: VehicleData | None = None,
     guess: AscentGuess | None = None,
     free_attitude: bool = False,
+    max_q: float | None = None,
+    max_axial_g: float | None = None,
 ) -> Problem:
     """The VLM-1 staging optimization as a multi-phase optimal control problem.
 
@@ -39,12 +41,15 @@ def vlm1_problem(
         data: vehicle data; default the packaged data/vlm1.toml.
         guess: the initial guess of the named angles, the coast and kc (default AscentGuess()).
         free_attitude: free piecewise-linear pitch and yaw in the exo-atmospheric phases 6-7.
+        max_q: dynamic-pressure limit [Pa] in the phases with aerodynamics (1-5), or None (no limit).
+        max_axial_g: axial load-factor limit (T_vac - D) / (m g0) [-] in the burning phases, or None.
 
     Returns:
         The Problem.
 
     Raises:
-        ValueError: for an unknown scenario or data that is not a 3-stage vehicle.
+        ValueError: for an unknown scenario, data that is not a 3-stage vehicle, or a limit that is not a
+            positive finite number.
     """
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; choose one of {sorted(SCENARIOS)}.")
@@ -53,7 +58,15 @@ def vlm1_problem(
         raise ValueError(f"the VLM-1 problem needs 3 stages; the data has {data.vehicle.n_stages}.")
     propellant_sum = (1, 2) if scenario == "2" else ()
     guess = AscentGuess() if guess is None else guess
-    return ascent_problem(data, _FREE_SIZING[scenario], propellant_sum, guess, free_attitude)
+    return ascent_problem(
+        data,
+        _FREE_SIZING[scenario],
+        propellant_sum,
+        guess,
+        free_attitude,
+        max_q=max_q,
+        max_axial_g=max_axial_g,
+    )
 
 
 def write_calibrated_ms3(ms3: float, note: str, path: str | Path | None = None) -> Path:
@@ -113,8 +126,11 @@ def solve_vlm1(
     solver=None,
     free_attitude: bool = False,
     problem: Problem | None = None,
+    max_q: float | None = None,
+    max_axial_g: float | None = None,
+    guess=None,
 ):
-    """Solve one VLM-1 case from the default guess.
+    """Solve one VLM-1 case from the default guess (or a given decision vector).
 
     Arguments:
         scenario: "nominal", "1" or "2".
@@ -124,16 +140,25 @@ def solve_vlm1(
         solver: an ESGRA instance (default `vlm1_solver()`).
         free_attitude: free piecewise-linear pitch and yaw in the exo-atmospheric phases.
         problem: the problem of these arguments when the caller built it already (`vlm1_problem`).
+        max_q: dynamic-pressure limit [Pa], or None (see `vlm1_problem`).
+        max_axial_g: axial load-factor limit [-], or None (see `vlm1_problem`).
+        guess: initial decision vector of this mesh (e.g. `solution.z` of the same case without limits,
+            whose decision vector has the same layout); default the forward-simulated guess.
 
     Returns:
         OCPSolution (see `stagejax.solve`).
+
+    Raises:
+        ValueError: for a bad scenario, transcription, mesh or limit.
     """
     from .._solve import solve
 
     if problem is None:
-        problem = vlm1_problem(scenario, data=data, free_attitude=free_attitude)
+        problem = vlm1_problem(
+            scenario, data=data, free_attitude=free_attitude, max_q=max_q, max_axial_g=max_axial_g
+        )
     solver = vlm1_solver() if solver is None else solver
-    return solve(problem, vlm1_transcription(transcription, segments), solver)
+    return solve(problem, vlm1_transcription(transcription, segments), solver, guess=guess)
 
 
 def vlm1_solver():
