@@ -3,6 +3,7 @@
     stagejax sweep vlm1 --grid r2=0.12:0.15:4 --grid ms02=300,383,450 [--scenario {nominal,1,2}]
                         [--transcription {collocation,shooting}] [--segments N] [--batch B] [--out DIR]
                         [--warm-start {nominal,guess}] [--no-figures] [--data FILE]
+                        [--max-q PA] [--max-axial-g G]
 
 A grid axis is NAME=START:STOP:COUNT (evenly spaced, both ends included) or NAME=V1,V2,...; names as
 in `stagejax.scenarios.sweep_vlm1` (ms0<k>, r<k>, isp<k>, thrust<k>, mp_ref<k>, mp12_scale). Exit codes as
@@ -90,6 +91,9 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--warm-start", choices=("nominal", "guess"), default="nominal")
     p.add_argument("--no-figures", action="store_true", help="write the CSV and NPZ only")
     p.add_argument("--data", type=Path, default=None, help="vehicle data TOML (default: packaged vlm1.toml)")
+    from .cli import add_limit_options
+
+    add_limit_options(p)
     p.set_defaults(handler=run_sweep_command)
     return p
 
@@ -128,6 +132,8 @@ def run_sweep_command(args) -> int:
             warm_start=args.warm_start,
             data=data,
             figures=not args.no_figures,
+            max_q=args.max_q,
+            max_axial_g=args.max_axial_g,
         )
     except ValueError as err:
         print(f"stagejax: error: {err}", file=sys.stderr)

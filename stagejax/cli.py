@@ -171,8 +171,8 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False, ma
             )
         except ValueError as err:
             raise _UsageError(f"data file: {err}") from err
-        limits = [f"{name} {value:g}" for name, value in (("max q", max_q), ("max axial g", max_axial_g))]
-        limits = [text for text, value in zip(limits, (max_q, max_axial_g), strict=True) if value is not None]
+        named = (("max q [Pa]", max_q), ("max axial g", max_axial_g))
+        limits = [f"{name} {value:g}" for name, value in named if value is not None]
         print(
             f"solving VLM-1 {scenario} / {transcription}, {segments} segments per phase"
             f"{', ' + ', '.join(limits) if limits else ''} ...",

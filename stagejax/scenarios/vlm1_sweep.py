@@ -38,6 +38,7 @@ from ._vehicle_values import (
     set_vehicle_values,
     values_for,
 )
+from .ascent import flight_loads
 from .vehicle_data import VehicleData, load_vehicle_data
 from .vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_transcription
 
@@ -56,12 +57,12 @@ def case_quantities(tp, z):
     )
 
 
-def orbit_errors(tp, z):
+def orbit_errors(tp, z, resim=None):
     """Re-simulated (diffrax, Dopri8) final orbit minus target: altitude [m], speed [m/s], inclination [deg].
 
-    Also returns whether all phases integrated.
+    Also returns whether all phases integrated. `resim`: the re-simulation of z when the caller has it.
     """
-    resim = simulate(tp.problem, tp.unpack(z))
+    resim = simulate(tp.problem, tp.unpack(z)) if resim is None else resim
     data = find_vehicle_data(tp)
     orbit = orbit_of(data.earth, resim.boundary.x_end[-1])
     return (
@@ -70,6 +71,21 @@ def orbit_errors(tp, z):
         jnp.rad2deg(orbit.inclination - data.target.inclination),
         jnp.all(resim.integrated),
     )
+
+
+def flight_load_maxima(tp, z, resim=None):
+    """Largest dynamic pressure [Pa] and axial load factor [-] of the re-simulated case (traceable).
+
+    Taken at the re-simulation's saved points (201 per phase, `stagejax.simulate`); the sweep table's
+    `resim_max_q_pa` and `resim_max_axial_g`. `resim`: the re-simulation of z when the caller has it.
+    """
+    traj = tp.unpack(z)
+    resim = simulate(tp.problem, traj) if resim is None else resim
+    loads = flight_loads(tp.problem, resim.phases, traj.p)
+    return {
+        "resim_max_q_pa": jnp.max(jnp.stack([jnp.max(ph["q_pa"]) for ph in loads])),
+        "resim_max_axial_g": jnp.max(jnp.stack([jnp.max(ph["axial_g"]) for ph in loads])),
+    }
 
 
 class VLM1Family(AbstractFamily):
@@ -116,12 +132,14 @@ class VLM1Family(AbstractFamily):
 
     def outputs(self, tp, z):
         payload, mp, liftoff = case_quantities(tp, z)
-        alt, speed, inc, _ = orbit_errors(tp, z)
+        # One re-simulation serves the orbit errors and the load maxima.
+        resim = simulate(tp.problem, tp.unpack(z))
+        alt, speed, inc, _ = orbit_errors(tp, z, resim)
         out = {"payload_kg": payload, "mp1_kg": mp[0], "mp2_kg": mp[1]}
         out["split"] = mp[1] / (mp[0] + mp[1])
         out["liftoff_kg"] = liftoff
         out.update(altitude_err_m=alt, speed_err_m_s=speed, inclination_err_deg=inc)
-        return out
+        return out | flight_load_maxima(tp, z, resim)
 
     def payload_derivatives(self, sensitivities):
         """d payload*/d value [kg per unit] from d f*/d value (f = -kc, payload = kc mc_ref)."""
@@ -149,14 +167,21 @@ def vlm1_family(
     transcription: str = "collocation",
     segments: int = SWEEP_SEGMENTS,
     data: VehicleData | None = None,
+    max_q: float | None = None,
+    max_axial_g: float | None = None,
 ) -> VLM1Family:
     """The VLM-1 family of a scenario, transcription and mesh (data: default the packaged vlm1.toml).
 
+    max_q [Pa] and max_axial_g [-] are the structural limits of `vlm1_problem` (None: no limit); every
+    case of the family flies under them, and they are part of the sweep's checkpoint key.
+
     Raises:
-        ValueError: for an unknown scenario or transcription.
+        ValueError: for an unknown scenario or transcription, or a limit that is not a positive finite
+            number.
     """
     data = load_vehicle_data() if data is None else data
-    tp = transcribe(vlm1_problem(scenario, data=data), vlm1_transcription(transcription, segments))
+    problem = vlm1_problem(scenario, data=data, max_q=max_q, max_axial_g=max_axial_g)
+    tp = transcribe(problem, vlm1_transcription(transcription, segments))
     return VLM1Family(tp, scenario)
 
 
@@ -173,6 +198,8 @@ def sweep_vlm1(
     shard: bool = True,
     progress: bool = True,
     figures: bool = True,
+    max_q: float | None = None,
+    max_axial_g: float | None = None,
 ) -> SweepResult:
     """Full-factorial technology-level sweep of the VLM-1 staging optimization (`stagejax.sweep` of
     `VLM1Family`).
@@ -187,17 +214,20 @@ def sweep_vlm1(
         solver: ESGRA options (default `ESGRA()`: eps_q = 1e-10, tighter than single VLM-1 solves, so that
             batched and single solves agree to 1e-6 kg; cases that stall at the round-off floor are flagged).
         batch, out, warm_start, shard, progress, figures: as in `stagejax.sweep`.
+        max_q: dynamic-pressure limit [Pa] of every case (`vlm1_problem`), or None (no limit).
+        max_axial_g: axial load-factor limit [-] of every case, or None (no limit).
 
     Returns:
         SweepResult whose table adds payload_kg, mp1_kg, mp2_kg, split, liftoff_kg, dpayload_d<name>,
-        altitude_err_m, speed_err_m_s and inclination_err_deg; `nominal["payload_kg"]` is the warm
-        start's payload.
+        altitude_err_m, speed_err_m_s, inclination_err_deg, resim_max_q_pa and resim_max_axial_g;
+        `nominal["payload_kg"]` is the warm start's payload.
 
     Raises:
         ValueError: for an unknown scenario, transcription, parameter name or warm start, a bad grid, a
-            batch below 1, or a warm-start vector of the wrong size.
+            batch below 1, a warm-start vector of the wrong size, or a limit that is not a positive finite
+            number.
     """
-    family = vlm1_family(scenario, transcription, segments, data)
+    family = vlm1_family(scenario, transcription, segments, data, max_q=max_q, max_axial_g=max_axial_g)
     return sweep(
         family,
         grid,
