@@ -60,6 +60,12 @@ def _summary(scenario="1", transcription="collocation", payload=150.0, mp1=12040
         "launch_yaw_deg": 2.0,
         "yaw_branch": "north",
         "history": {"P": [1e-20, 1e-22], "Q": [0.5, 1e-9], "payload_kg": [100.0, payload]},
+        "max_q_pa": 40000.0,
+        "max_axial_g": None,
+        "resim_max_q_pa": 40012.0,
+        "resim_max_q_time_s": 52.5,
+        "resim_max_axial_g": 14.2,
+        "resim_max_axial_g_time_s": 130.0,
     }
 
 
@@ -96,6 +102,17 @@ def test_case_report_shows_run_and_paper_values():
     altitude_row = next(line for line in text.splitlines() if line.startswith("altitude [km]"))
     assert altitude_row.split()[-4:] == ["300.000", "300.000", "299.500", "-0.500"]
     assert text.rstrip().endswith("status: converged: P <= eps_P and Q <= eps_Q")
+
+
+def test_loads_table_shows_maxima_beside_limits():
+    text = case_report(_summary())
+    q_row = next(line for line in text.splitlines() if line.startswith("max dynamic pressure [kPa]"))
+    assert q_row.split()[-4:] == ["40.012", "52.5", "40.000", "+0.030"]
+    g_row = next(line for line in text.splitlines() if line.startswith("max axial load factor"))
+    assert g_row.split()[-4:] == ["14.200", "130.0", "none", "-"]
+    old = {k: v for k, v in _summary().items() if not k.startswith(("max_", "resim_max"))}
+    old_row = next(line for line in case_report(old).splitlines() if line.startswith("max dynamic"))
+    assert old_row.split()[-4:] == ["-", "-", "none", "-"], "a summary without the keys still prints"
 
 
 def test_paper_values_match_the_papers_text():

@@ -187,12 +187,18 @@ def loads_table(summary: Mapping[str, Any]) -> str:
     A summary without these keys (written before they existed) gives "-" cells.
     """
     rows = []
-    for label, key, limit, factor, fmt in (
-        ("max dynamic pressure [kPa]", "resim_max_q_pa", "max_q_pa", 1e-3, ".3f"),
-        ("max axial load factor [g0]", "resim_max_axial_g", "max_axial_g", 1.0, ".3f"),
+    for label, key, when, limit, factor, fmt in (
+        ("max dynamic pressure [kPa]", "resim_max_q_pa", "resim_max_q_time_s", "max_q_pa", 1e-3, ".3f"),
+        (
+            "max axial load factor [-]",
+            "resim_max_axial_g",
+            "resim_max_axial_g_time_s",
+            "max_axial_g",
+            1.0,
+            ".3f",
+        ),
     ):
-        value, bound = summary.get(key), summary.get(limit)
-        at = summary.get(f"{key}_time_s")
+        value, bound, at = summary.get(key), summary.get(limit), summary.get(when)
         rows.append(
             (
                 label,
