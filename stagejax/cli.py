@@ -74,20 +74,17 @@ def _limit(option: str, unit: str):
 
 def add_limit_options(p: argparse.ArgumentParser) -> None:
     """The structural-limit options of a VLM-1 solve or sweep: --max-q PA and --max-axial-g G."""
-    p.add_argument(
-        "--max-q",
-        type=_limit("--max-q", "Pa"),
-        default=None,
-        metavar="PA",
-        help="limit the dynamic pressure 1/2 rho |V_air|^2 [Pa] in the atmospheric phases (default none)",
-    )
-    p.add_argument(
-        "--max-axial-g",
-        type=_limit("--max-axial-g", "g0"),
-        default=None,
-        metavar="G",
-        help="limit the axial load factor (thrust - drag) / (m g0) in the burning phases (default none)",
-    )
+    for option, unit, metavar, what in (
+        ("--max-q", "Pa", "PA", "the dynamic pressure 1/2 rho |V_air|^2 [Pa] in the atmospheric phases"),
+        ("--max-axial-g", "g0", "G", "the axial load factor (thrust - drag) / (m g0) in the burning phases"),
+    ):
+        p.add_argument(
+            option,
+            type=_limit(option, unit),
+            default=None,
+            metavar=metavar,
+            help=f"limit {what} (default none)",
+        )
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
