@@ -131,11 +131,11 @@ def test_solve_writes_json_with_the_schema(run):
 @pytest.mark.slow
 def test_solve_prints_the_tables_and_writes_the_figures(run):
     text = run["stdout"]
-    for title in ("(paper Tables 4/7)", "(paper Tables 5/8)", "(paper Tables 3/6)"):
+    for title in ("(paper Tables 4/7)", "(paper Tables 5/8)", "Structural loads", "(paper Tables 3/6)"):
         assert title in text
     names = [
         f"vlm1_1_collocation_{k}.png"
-        for k in ("pitch", "yaw", "altitude", "velocity", "optimality", "payload_history")
+        for k in ("pitch", "yaw", "altitude", "velocity", "loads", "optimality", "payload_history")
     ]
     for name in names:
         path = run["out"] / name

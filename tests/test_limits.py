@@ -18,7 +18,7 @@ import pytest
 
 from stagejax import cli
 from stagejax.physics import us1976
-from stagejax.report import REQUIRED_KEYS, summarize
+from stagejax.report import REQUIRED_KEYS, loads_figure, loads_table, read_json, summarize, write_json
 from stagejax.scenarios.ascent import StructuralLimits, problem_limits
 from stagejax.scenarios.vehicle_data import load_vehicle_data
 from stagejax.scenarios.vlm1 import solve_vlm1, vlm1_problem
@@ -135,3 +135,15 @@ def test_max_q_limit_is_active_and_respected(solves):
     excess = summary["resim_max_q_pa"] / MAX_Q - 1.0
     assert -RESIM_Q_TOL < excess < RESIM_Q_TOL, excess
     assert 0.0 < summary["resim_max_q_time_s"] < summary["phase_end_times_s"][4]
+
+
+@pytest.mark.slow
+def test_loads_figure_and_json(solves, tmp_path):
+    _, limited = solves
+    summary = summarize(limited, "1", "collocation")
+    (path,) = loads_figure(limited, tmp_path, "limited")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+    back = read_json(write_json(summary, tmp_path / "limited.json"))
+    assert back["max_q_pa"] == MAX_Q and back["max_axial_g"] is None
+    assert back["resim_max_q_pa"] == pytest.approx(summary["resim_max_q_pa"])
+    assert "max dynamic pressure [kPa]" in loads_table(back)

@@ -287,7 +287,9 @@ def loads_figure(
             ax.axhline(limit * factor, color="C3", lw=1.2, ls="--", label=f"limit {limit * factor:g}")
         _phase_lines(ax, end_times)
         _style(ax, "time [s]", ylabel)
-        ax.set_xlim(0.0, end_times[-1] * 1.01)
+        # q is zero outside the atmosphere: its panel shows the atmospheric flight only.
+        loaded = t[y > 1e-3 * np.max(y)] if key == "q_pa" and np.max(y) > 0.0 else t
+        ax.set_xlim(0.0, min(float(loaded[-1]) * 1.15, end_times[-1]) * 1.01)
         ax.legend(fontsize=8, frameon=False)
     axes[0, 0].set_title(f"{title}{': ' if title else ''}Structural loads", fontsize=10)
     return [_save(fig, Path(out_dir) / f"{name}_loads.png")]
