@@ -5,9 +5,10 @@ The solve is scenario 1, collocation, 5 segments per phase, q_max = 40 kPa (the 
 peaks near 48 kPa, so the limit is active). On this mesh the Hermite-Simpson points of the stage-1 burn
 are about 6 s apart and the path inequality holds only there; the re-simulation (Dopri8, 201 saved points
 per phase) flies the optimal controls without the mesh, so its largest q may exceed the limit by the
-discretisation error of the coarse mesh: `RESIM_Q_TOL` bounds it (the measured excess is in the test's
-comment; at the default 20 segments the acceptance runs of benchmarks/results/2026-12-17-vlm1-limits.md
-are within 1 %).
+discretisation error of the coarse mesh. Measured on this mesh: 40.150 kPa (+0.38 %) at 59.8 s, payload
+141.29 kg against 144.85 kg without the limit (whose peak is 48.0 kPa at 55.4 s). `RESIM_Q_TOL` = 1.5 %
+allows four times that excess; at the default 20 segments the acceptance runs of
+benchmarks/results/2026-12-17-vlm1-limits.md are within 0.3 %.
 """
 
 import math
@@ -27,7 +28,7 @@ from stagejax.scenarios.vlm1_sweep import sweep_vlm1
 SEGMENTS = 5
 MAX_Q = 40000.0
 # Relative excess of the re-simulated max q over the limit allowed on the 5-segment mesh (module docstring).
-RESIM_Q_TOL = 0.03
+RESIM_Q_TOL = 0.015
 
 
 def _state(problem, altitude=11000.0, v_up=420.0, v_east=650.0, v_north=30.0, burnt=(3000.0, 0.0, 0.0)):
