@@ -244,4 +244,6 @@ def test_report_runs_six_cases_and_writes_json_markdown_figures(run, tmp_path, m
     md = (tmp_path / "results.md").read_text()
     assert sum(line.startswith("| ") for line in md.splitlines()) == 7
     assert (tmp_path / "vlm1_propellant.png").stat().st_size > 5000
-    assert len(list(tmp_path.glob("*.png"))) == 6 * 6 + 3 * 2 + 1
+    # Per case: pitch, yaw, altitude, velocity, loads, optimality, payload history; per scenario the two
+    # convergence figures; the propellant figure.
+    assert len(list(tmp_path.glob("*.png"))) == 6 * 7 + 3 * 2 + 1
