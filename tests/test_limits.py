@@ -18,12 +18,15 @@ import numpy as np
 import pytest
 
 from stagejax import cli
+from stagejax._fingerprint import fingerprint
+from stagejax._solve import _run
 from stagejax.physics import us1976
 from stagejax.report import REQUIRED_KEYS, loads_figure, loads_table, read_json, summarize, write_json
 from stagejax.scenarios.ascent import StructuralLimits, problem_limits
 from stagejax.scenarios.vehicle_data import load_vehicle_data
-from stagejax.scenarios.vlm1 import solve_vlm1, vlm1_problem
+from stagejax.scenarios.vlm1 import solve_vlm1, vlm1_problem, vlm1_solver, vlm1_transcription
 from stagejax.scenarios.vlm1_sweep import sweep_vlm1
+from stagejax.transcription import transcribe
 
 SEGMENTS = 5
 MAX_Q = 40000.0
@@ -72,6 +75,19 @@ def test_limits_apply_where_they_mean_something():
     assert problem_limits(problem) == {"max_q_pa": MAX_Q, "max_axial_g": 6.0}
     assert all(ph.path_ineq is None for ph in vlm1_problem("1").phases)
     assert problem_limits(vlm1_problem("1", max_q=MAX_Q)) == {"max_q_pa": MAX_Q, "max_axial_g": None}
+
+
+def test_a_new_limit_value_keeps_the_compiled_program():
+    # The limits are array leaves: the solve program's key (structure, code, static values) is the same
+    # for two values; without a limit the problem has other rows, hence another program.
+    def key(**limits):
+        tp = transcribe(vlm1_problem("1", **limits), vlm1_transcription("collocation", SEGMENTS))
+        return fingerprint("solve", _run, (tp, np.zeros(tp.layout.size), vlm1_solver()), None)
+
+    forty = key(max_q=40000.0, max_axial_g=10.0)
+    assert forty is not None
+    assert key(max_q=35000.0, max_axial_g=12.0) == forty
+    assert key() != forty
 
 
 @pytest.mark.parametrize("bad", [0.0, -40000.0, math.nan, math.inf, "40 kPa", True])
