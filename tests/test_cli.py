@@ -131,11 +131,11 @@ def test_solve_writes_json_with_the_schema(run):
 @pytest.mark.slow
 def test_solve_prints_the_tables_and_writes_the_figures(run):
     text = run["stdout"]
-    for title in ("(paper Tables 4/7)", "(paper Tables 5/8)", "(paper Tables 3/6)"):
+    for title in ("(paper Tables 4/7)", "(paper Tables 5/8)", "Structural loads", "(paper Tables 3/6)"):
         assert title in text
     names = [
         f"vlm1_1_collocation_{k}.png"
-        for k in ("pitch", "yaw", "altitude", "velocity", "optimality", "payload_history")
+        for k in ("pitch", "yaw", "altitude", "velocity", "loads", "optimality", "payload_history")
     ]
     for name in names:
         path = run["out"] / name
@@ -244,4 +244,6 @@ def test_report_runs_six_cases_and_writes_json_markdown_figures(run, tmp_path, m
     md = (tmp_path / "results.md").read_text()
     assert sum(line.startswith("| ") for line in md.splitlines()) == 7
     assert (tmp_path / "vlm1_propellant.png").stat().st_size > 5000
-    assert len(list(tmp_path.glob("*.png"))) == 6 * 6 + 3 * 2 + 1
+    # Per case: pitch, yaw, altitude, velocity, loads, optimality, payload history; per scenario the two
+    # convergence figures; the propellant figure.
+    assert len(list(tmp_path.glob("*.png"))) == 6 * 7 + 3 * 2 + 1
