@@ -5,9 +5,16 @@ import jax.numpy as jnp
 __all__ = ["at_bounds", "max_step", "move"]
 
 
+# A variable this close to a bound (relative to max(1, |bound|)) counts as on it and is held. It is not
+# moved onto the bound (docs/solver.md: no snapping); holding it keeps a step along a direction that
+# points out of the box from being cut to nothing, which at a distance of round-off (a restoration
+# leaves a variable 1e-15 inside its bound, say) would stop the cycle with every trial step ~1e-18.
+_AT_BOUND = 1e-10
+
+
 def at_bounds(z, lb, ub):
-    """Masks of the variables sitting at their lower / upper bounds (to a few ulps, never looser)."""
-    tiny = 4 * jnp.finfo(z.dtype).eps
+    """Masks of the variables at their lower / upper bounds (within `_AT_BOUND` relative)."""
+    tiny = _AT_BOUND
     lo = jnp.isfinite(lb) & (z <= lb + tiny * jnp.maximum(1.0, jnp.abs(jnp.where(jnp.isfinite(lb), lb, 0))))
     hi = jnp.isfinite(ub) & (z >= ub - tiny * jnp.maximum(1.0, jnp.abs(jnp.where(jnp.isfinite(ub), ub, 0))))
     return lo, hi
