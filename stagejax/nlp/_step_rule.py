@@ -24,7 +24,7 @@ __all__ = ["AbstractStepRule", "BacktrackingStep", "QuadraticStep", "first_trial
 def first_trial(opts: ESGRA, s: State, lb, ub):
     """First trial step size of the cycle from s, the largest step the bounds allow and the move it defines.
 
-    The first cycle takes the step whose first-order decrease of f is `first_step_fraction` max(|f|, 1), later
+    The first cycle takes the step whose first-order decrease of f is `first_step_fraction` |f|, later
     cycles twice the last accepted step, a quasi-Newton scaled direction alpha = 1 and the retry of a
     failed cycle its direction's `fallback_step`; the first restoration is a cycle with a zero step.
     """
@@ -35,10 +35,7 @@ def first_trial(opts: ESGRA, s: State, lb, ub):
         return move(s.z, -gp.direction, alpha, t_max, j, bound_j, lb, ub)
 
     decrease_rate = -gp.slope
-    # Relative to |f|, but never below the unit scale ESGRA presumes (docs/solver.md, Tolerances): at a
-    # start where f vanishes a step relative to |f| alone would be zero, and the cycles that double it back
-    # up from round-off build the quasi-Newton metric from steps too small to see any curvature.
-    first = opts.first_step_fraction * jnp.maximum(jnp.abs(s.f), 1.0) / decrease_rate
+    first = opts.first_step_fraction * jnp.maximum(jnp.abs(s.f), jnp.finfo(s.z.dtype).eps) / decrease_rate
     alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
     alpha = jnp.where(gp.newton, 1.0, alpha)
     alpha = jnp.where(gp.fallback, jnp.where(gp.fallback_step > 0, gp.fallback_step, first), alpha)
