@@ -27,7 +27,7 @@ from .._cache import fingerprint
 from ..nlp import ESGRA, Status, status_code, status_message
 from ._engine import CaseResult, compile_batch, compile_case, gather
 from ._family import AbstractFamily, as_family
-from ._table import case_table, table_columns, write_tables
+from ._table import OUTPUT, case_table, table_columns, write_tables
 
 _FORMAT = 2  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
 WARM_STARTS = ("nominal", "guess")
@@ -165,7 +165,7 @@ def _flatten_result(r: CaseResult) -> dict[str, np.ndarray]:
                 out[f"multipliers.{sub}"] = np.asarray(getattr(value, sub))
         elif field.name == "outputs":
             for sub, v in value.items():
-                out[f"outputs.{sub}"] = np.asarray(v)
+                out[OUTPUT + sub] = np.asarray(v)
         else:
             out[field.name] = np.asarray(value)
     return out
@@ -193,21 +193,15 @@ def _base_solve(family, solver, folder, write):
         if write:
             _write_atomic(folder / "base.npz", stored)
         code = int(stored["status"])
-        if code != _converged():
+        if code != status_code(Status.converged):
             print(
                 "sweep: warning: the nominal solve did not converge "
                 f"({status_message(code)}); warm-starting from it anyway",
                 file=sys.stderr,
             )
     nominal = {"objective": float(stored["objective"])}
-    nominal.update(
-        {k.removeprefix("outputs."): float(v) for k, v in stored.items() if k.startswith("outputs.")}
-    )
+    nominal.update({k.removeprefix(OUTPUT): float(v) for k, v in stored.items() if k.startswith(OUTPUT)})
     return stored["z"], nominal, seconds
-
-
-def _converged() -> int:
-    return status_code(Status.converged)
 
 
 def sweep(
@@ -333,13 +327,14 @@ def sweep(
 
     merged = {k2: np.concatenate([r[k2] for r in results]) for k2 in results[0]}
     table = case_table(names, cases, merged)
-    table.update(family.derived(names, table))
+    derived = family.derived(names, table)
+    table.update(derived)
     result = SweepResult(
         label=family.label,
         names=names,
         axes=axes,
         values=cases,
-        columns=tuple(table_columns(names, merged, table)),
+        columns=tuple(table_columns(names, merged, derived)),
         table=table,
         z=merged["z"],
         status_codes=merged["status"].astype(int),

@@ -11,19 +11,16 @@ import numpy as np
 
 from ..nlp import Status, status_code, status_message
 
-_OUTPUT = "outputs."
+OUTPUT = "outputs."  # the prefix of the family's output columns in the stored batches
 
 
-def table_columns(names: tuple[str, ...], merged: dict[str, np.ndarray], table: dict) -> list[str]:
+def table_columns(names: tuple[str, ...], merged: dict[str, np.ndarray], derived) -> list[str]:
     """The columns of a sweep over `names` whose merged batches are `merged`, in CSV order.
 
-    case, the swept values, the family's output columns, its derived columns, the NLP objective and its
+    case, the swept values, the family's output columns, its `derived` columns, the NLP objective and its
     derivative with respect to each name (dobjective_d<name>), cycles, status, converged, P and Q.
     """
-    outputs = [k.removeprefix(_OUTPUT) for k in merged if k.startswith(_OUTPUT)]
-    base = {"case", *names, *outputs, "objective", "cycles", "status", "converged", "P", "Q"}
-    base.update(f"dobjective_d{n}" for n in names)
-    derived = [k for k in table if k not in base]
+    outputs = [k.removeprefix(OUTPUT) for k in merged if k.startswith(OUTPUT)]
     return [
         "case",
         *names,
@@ -47,8 +44,8 @@ def case_table(names: tuple[str, ...], cases: np.ndarray, merged: dict[str, np.n
     for j, name in enumerate(names):
         table[name] = cases[:, j]
     for k, v in merged.items():
-        if k.startswith(_OUTPUT):
-            table[k.removeprefix(_OUTPUT)] = v
+        if k.startswith(OUTPUT):
+            table[k.removeprefix(OUTPUT)] = v
     table["objective"] = merged["objective"]
     for j, name in enumerate(names):
         table[f"dobjective_d{name}"] = merged["sensitivities"][:, j]
