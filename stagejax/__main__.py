@@ -1,7 +1,5 @@
 """`python -m stagejax ...`: the same command line as `stagejax ...`."""
 
-import sys
+from .cli import run
 
-from .cli import main
-
-sys.exit(main())
+run()

@@ -11,6 +11,12 @@ Two layers, both in one cache directory:
   trace reads (the static structure, Python numbers, option objects), the code of the functions involved,
   the stagejax source and the versions of its libraries. Numbers held in arrays (vehicle data, targets,
   grid values) are arguments, not part of the key: one program serves every data file of one structure.
+  Beside it lies its XLA executable (`.exe`, for one backend, device kind and host CPU), loaded directly:
+  going through JAX's cache would lower the stored program again and hash it to find the same bytes.
+  Without a usable `.exe` the stored program is lowered and compiled (or found in `xla/`). Only an
+  executable compiled in this process can be written (one JAX loaded from `xla/` serialises without its
+  kernels), so a program whose key changed while its XLA program did not (a stagejax edit that leaves
+  the program alone) keeps going through the lowering and `xla/` until that entry is pruned.
 
 Functions count by their code, their defaults and closures, and, outside stagejax and its libraries
 (whose source the key pins), by the values of the module globals they name; a user's class counts by its
@@ -30,8 +36,11 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import functools
+import hashlib
 import os
 import pickle
+import re
 import threading
 import time
 import warnings
@@ -53,8 +62,8 @@ __all__ = [
 ]
 
 ENV = "STAGEJAX_CACHE_DIR"
-# STAGEJAX_XLA_CACHE=off keeps the stored programs but leaves JAX's executable cache off in this process
-# (the test suite's own process does so; see tests/conftest.py).
+# STAGEJAX_XLA_CACHE=off keeps the stored programs but leaves JAX's executable cache and the stored
+# executables off in this process (the test suite's own process does so; see tests/conftest.py).
 XLA_ENV = "STAGEJAX_XLA_CACHE"
 # Programs kept in memory per process (each holds a loaded XLA executable).
 _MEMORY_SIZE = 8
@@ -66,7 +75,7 @@ _STORED_PROGRAMS = 200
 _XLA_CACHE_BYTES = 2 * 1024**3
 
 _lock = threading.Lock()
-_state: dict = {"dir": None, "checked": False, "warned": set()}
+_state: dict = {"dir": None, "checked": False, "warned": set(), "executables": False}
 _memory: collections.OrderedDict = collections.OrderedDict()
 _recorders: list[list] = []
 
@@ -113,7 +122,9 @@ def enable_cache() -> Path | None:
         except OSError as err:
             _warn_once("dir", f"{path} is not writable ({err}); running without the cache.")
             return None
-        if not jax.config.jax_compilation_cache_dir and os.environ.get(XLA_ENV, "").lower() != "off":
+        executables = os.environ.get(XLA_ENV, "").lower() != "off"
+        _state["executables"] = executables
+        if not jax.config.jax_compilation_cache_dir and executables:
             jax.config.update("jax_compilation_cache_dir", str(path / "xla"))
             # Every program is kept, however quick its compile: a stored program whose executable were
             # missing would be compiled again on every run, and loading beats even a short compile.
@@ -224,6 +235,89 @@ def _read(path: Path):
         return None
 
 
+@functools.cache
+def _host_tag() -> str:
+    """The backend, device kind, platform version and (on the CPU) host processor an executable is for."""
+    device = jax.devices()[0]
+    parts = [jax.default_backend(), device.device_kind, str(getattr(device.client, "platform_version", ""))]
+    if jax.default_backend() == "cpu":
+        try:
+            lines = Path("/proc/cpuinfo").read_text().splitlines()
+        except OSError:
+            lines = []
+        parts += sorted({line for line in lines if line.startswith(("model name", "flags"))})
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def _executable_path(path: Path) -> Path:
+    return path.with_name(f"{path.stem}-{_host_tag()}.exe")
+
+
+def _custom_calls(exported) -> set[str] | None:
+    """The custom-call targets of a stored program (None where its text cannot be read)."""
+    try:
+        return set(re.findall(r"custom_call @([A-Za-z0-9_]+)", exported.mlir_module()))
+    except Exception:
+        return None
+
+
+def _kernels_ready(targets: set[str]) -> bool:
+    """Whether an executable calling `targets` may run without being lowered in this process.
+
+    Lowering a LAPACK call (Cholesky, triangular solves) is what initialises jaxlib's LAPACK kernels on
+    the CPU; an executable loaded without lowering would call them uninitialised. Only LAPACK targets are
+    known here: an executable with any other custom call (or on a jax without this initialisation) is
+    not loaded directly but goes through the lowering and JAX's cache.
+    """
+    if not targets:
+        return True
+    if jax.default_backend() != "cpu" or not all(t.startswith("lapack_") for t in targets):
+        return False
+    try:
+        from jax._src.lax import linalg
+
+        linalg.initialize_lapack()
+    except Exception:
+        return False
+    return True
+
+
+def _read_executable(path: Path):
+    from jax.experimental import serialize_executable
+
+    try:
+        with open(path, "rb") as f:
+            payload, in_tree, out_tree, targets = pickle.load(f)
+        if not _kernels_ready(targets):
+            return None
+        os.utime(path)
+        return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+    except FileNotFoundError:
+        return None
+    except Exception as err:  # truncated, foreign or for another jaxlib: compile again and overwrite it
+        _warn_once(f"read:{path.name}", f"ignoring the unreadable stored executable {path} ({err}).")
+        return None
+
+
+def _write_executable(path: Path, compiled, exported) -> None:
+    from jax.experimental import serialize_executable
+
+    targets = _custom_calls(exported)
+    if targets is None or not _kernels_ready(targets):
+        return
+    try:
+        blob = (*serialize_executable.serialize(compiled), targets)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump(blob, f)
+        os.replace(tmp, path)
+        stored = sorted(path.parent.glob("*.exe"), key=lambda f: f.stat().st_mtime)
+        for old in stored[:-_STORED_PROGRAMS]:
+            old.unlink(missing_ok=True)
+    except Exception as err:  # full disk, a backend that cannot serialise: JAX's cache still has it
+        _warn_once("write-exe", f"could not store the executable {path.name} ({err}).")
+
+
 def _write(path: Path, exported, out) -> None:
     try:
         # The output's structure travels as a skeleton (the PyTree with placeholder leaves): a pickled
@@ -292,13 +386,13 @@ def compile_program(
     root = enable_cache()
     dyn, static = eqx.partition(args, eqx.is_array)
     leaves, args_tree = jax.tree.flatten(dyn)
-    leaves = [jax.numpy.asarray(leaf) for leaf in leaves]
     key = fingerprint(name, fn, args, compiler_options)
     if key is not None and not store:
         key = "memory:" + key
     if key is not None and key in _memory:
         _memory.move_to_end(key)
         return _record(_memory[key].with_source("memory"))
+    leaves = [jax.numpy.asarray(leaf) for leaf in leaves]
 
     t = time.perf_counter()
     path = None
@@ -332,10 +426,20 @@ def compile_program(
         out = box["out"]
     else:
         exported, out = stored
-        lowered = jax.jit(exported.call).lower(*leaves)
+        lowered = None
     lower_s = time.perf_counter() - t
     t = time.perf_counter()
-    compiled, hit = _xla_compile(lowered, compiler_options)
+    executables = path is not None and _state["executables"]
+    compiled = _read_executable(_executable_path(path)) if stored is not None and executables else None
+    hit = compiled is not None
+    if compiled is None:
+        if lowered is None:
+            lowered = jax.jit(exported.call).lower(*leaves)
+        compiled, hit = _xla_compile(lowered, compiler_options)
+        # Only an executable compiled here is written: one JAX loaded from its cache serialises without
+        # its kernels.
+        if executables and not hit:
+            _write_executable(_executable_path(path), compiled, exported)
     compile_s = time.perf_counter() - t
     source = {(False, False): "compiled", (False, True): "traced", (True, False): "recompiled"}.get(
         (stored is not None, hit), "loaded"

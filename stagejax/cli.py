@@ -192,21 +192,28 @@ def _preload_matplotlib() -> None:
 
 def _cmd_solve(args) -> int:
     from .report import case_figures, case_report, write_json
+    from .report.figures import FigureWorker
 
+    # Half the figures are drawn by a second process, started now: it imports matplotlib on the other
+    # core while this one solves.
+    worker = FigureWorker()
     threading.Thread(target=_preload_matplotlib, daemon=True).start()
-    data = _load_data(args.data)
-    solution, resim, summary = _solve_case(
-        args.scenario,
-        args.transcription,
-        args.segments,
-        data,
-        args.free_attitude,
-        max_q=args.max_q,
-        max_axial_g=args.max_axial_g,
-    )
-    print()
-    print(case_report(summary))
-    figures = case_figures(solution, summary, args.out, resim=resim)
+    try:
+        data = _load_data(args.data)
+        solution, resim, summary = _solve_case(
+            args.scenario,
+            args.transcription,
+            args.segments,
+            data,
+            args.free_attitude,
+            max_q=args.max_q,
+            max_axial_g=args.max_axial_g,
+        )
+        print()
+        print(case_report(summary))
+        figures = case_figures(solution, summary, args.out, resim=resim, worker=worker)
+    finally:
+        worker.close()
     path = args.json or args.out / f"vlm1_{args.scenario}_{args.transcription}.json"
     write_json(summary, path)
     print()
@@ -330,3 +337,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as err:  # --help and --version exit through argparse
         return err.code if isinstance(err.code, int) else 0
+
+
+def run() -> None:
+    """The program `stagejax` (and `python -m stagejax`): `main`, then exit without tearing down.
+
+    Once the command is done and its output flushed, the process ends at once (`os._exit`): tearing
+    down the loaded XLA executables, JAX's caches and the interpreter takes a sizeable part of a second
+    and writes nothing.
+    """
+    import logging
+    import os
+
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)
+

@@ -184,6 +184,7 @@ def test_corrupt_entries_are_recompiled(tmp_path):
     cache = tmp_path / "cache"
     first = _child(str(cache), _PROBLEM)
     assert first.returncode == 0, first.stderr
+    assert list((cache / "programs").glob("ascent_numbers-*.exe"))
     stored = list((cache / "programs").glob("ascent_numbers-*.bin"))
     executables = list((cache / "xla").glob("*-cache"))
     assert stored and executables
@@ -196,3 +197,10 @@ def test_corrupt_entries_are_recompiled(tmp_path):
     # The corrupt stored program was replaced by a good one: a third run reads it without a warning.
     third = _child(str(cache), _PROBLEM)
     assert "unreadable" not in third.stderr and third.stdout == first.stdout
+    # A corrupt stored executable alone: the stored program is lowered and compiled again.
+    (exe,) = (cache / "programs").glob("ascent_numbers-*.exe")
+    exe.write_bytes(b"garbage")
+    fourth = _child(str(cache), _PROBLEM)
+    assert fourth.returncode == 0, fourth.stderr
+    assert fourth.stderr.count("ignoring the unreadable stored executable") == 1
+    assert fourth.stdout == first.stdout

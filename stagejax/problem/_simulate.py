@@ -6,7 +6,6 @@ to re-simulate an optimum with a tight-tolerance integrator, independently of th
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -36,7 +35,8 @@ def control_values(problem: Problem, i: int, law_params, tau, t, x, p) -> Array:
 # The forward-simulated guess and the re-simulation of an optimum share one compiled program: the same
 # integrator and step limit, and a grid of saved points of one length (`save_grid`: the union of the
 # points asked for, padded to SAVED_POINTS with repeats of the last point, which cost nothing).
-INTEGRATOR = diffrax.Dopri8()
+# (diffrax is imported where a program is traced, not with stagejax: a run whose programs all come from
+# the cache never needs it.)
 MAX_STEPS = 100_000
 SAVED_POINTS = 201
 
@@ -60,7 +60,7 @@ def simulate_phases(
     save_taus: tuple[Array, ...],
     rtol: float = 1e-9,
     atol: float = 1e-11,
-    solver: diffrax.AbstractSolver | None = None,
+    solver=None,
     max_steps: int = MAX_STEPS,
 ) -> tuple[list[PhaseHistory], Array]:
     """Integrate all phases in order from x0 under the control laws.
@@ -76,13 +76,12 @@ def simulate_phases(
         x0: initial state (physical units).
         save_taus: per phase, the normalised times in [0, 1] at which to save (0 first, 1 last).
         rtol, atol: tolerances of the adaptive step control (on scaled states); runtime values.
-        solver: diffrax solver; default Dopri8 (`INTEGRATOR`).
+        solver: diffrax solver; default (None) `diffrax.Dopri8()`.
         max_steps: step limit of each integration between two saved points.
 
     Returns:
         The per-phase histories, and (P,) booleans: whether each phase integrated successfully.
     """
-    solver = INTEGRATOR if solver is None else solver
     grid = save_grid(save_taus)
     ts, xs, us, ok = _run(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_steps)
     if not isinstance(ts, jax.core.Tracer):
@@ -126,13 +125,17 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     Arguments:
         grid: (K,) non-decreasing normalised save times, from 0 to 1.
         rtol, atol: scalar tolerances.
+        solver: a diffrax solver, or None for Dopri8.
         Other arguments as in `simulate_phases`.
 
     Returns:
         ts (P, K), xs (P, K, n), us (P, K, m), ok (P,).
     """
+    import diffrax
+
     from ._problem import phase_groups
 
+    solver = diffrax.Dopri8() if solver is None else solver
     scale = problem.state_scale
     P = len(problem.phases)
     groups = phase_groups(problem)

@@ -1,55 +1,26 @@
 """Figures of VLM-1 results (PNG, matplotlib): the paper's Figs. 3-15.
 
-matplotlib is imported inside the functions only (it is slow to import and the library must not need it
-to solve); figures are drawn on `matplotlib.figure.Figure` with the Agg canvas, so no pyplot state or
-display is involved. Every function takes solutions or summaries and an output folder and returns the
-paths it wrote.
+Every function takes solutions or summaries and an output folder and returns the paths it wrote. Each
+figure is first reduced to a specification of plain data (arrays, numbers, labels) and then drawn by
+`_draw.draw`, which imports matplotlib only when it runs (the library must not need it to solve). A
+`FigureWorker`, started before a solve, draws part of a case's figures in a second process.
 """
 
 from __future__ import annotations
 
 import math
+import pickle
+import sys
+import tempfile
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._draw import draw
 from .tables import MP_REF_KG, PAPER, PAYLOAD_NOMINAL_KG, SCENARIO_LABELS
-
-_OPT = {"color": "C0", "lw": 1.8}
-_GUESS = {"color": "C7", "lw": 1.5, "ls": (0, (1, 1.5))}
-
-
-def _figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.2)):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, squeeze=False)
-    return fig, axes
-
-
-def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    return path
-
-
-def _style(ax, xlabel: str, ylabel: str) -> None:
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(True, lw=0.4, alpha=0.5)
-    for side in ("top", "right"):
-        ax.spines[side].set_visible(False)
-
-
-def _phase_lines(ax, end_times) -> None:
-    for i, t in enumerate(end_times[:-1]):
-        ax.axvline(
-            t, color="0.35", lw=0.8, ls=(0, (4, 3)), zorder=0, label="phase change" if i == 0 else None
-        )
 
 
 def _series(phases, quantity, radius: float):
@@ -99,30 +70,32 @@ def trajectory_figures(
     Returns:
         The four paths written.
     """
+    jobs = _trajectory_jobs(solution, Path(out_dir), name, resim, guess, title)
+    return [draw(spec, path) for spec, path in jobs]
+
+
+def _trajectory_jobs(solution, out_dir: Path, name, resim, guess, title) -> list[tuple[dict, Path]]:
     from .._solve import simulate
 
-    out_dir = Path(out_dir)
     resim = simulate(solution.problem, solution) if resim is None else resim
     guess = solution.guess if guess is None else guess
     radius = float(np.asarray(solution.problem.phases[0].dynamics.earth.radius))
     end_times = [float(t) for t in np.asarray(solution.trajectory.phase_end_times)]
-    paths = []
+    jobs = []
     for quantity, (ylabel, label, figs) in _QUANTITIES.items():
-        fig, axes = _figure()
-        ax = axes[0, 0]
-        tg, yg = _series(guess.phases, quantity, radius)
-        ax.plot(tg, yg, **_GUESS, label="initial guess")
-        tr, yr = _series(resim.phases, quantity, radius)
-        ax.plot(tr, yr, **_OPT, label="optimum (re-simulated)")
-        tn, yn = _series(solution.trajectory.phases, quantity, radius)
-        ax.plot(tn, yn, ls="none", marker="o", ms=2.5, color="C1", label="optimum (transcription nodes)")
-        _phase_lines(ax, end_times)
-        _style(ax, "time [s]", ylabel)
-        ax.set_xlim(0.0, max(end_times[-1], float(tg[-1])) * 1.01)
-        ax.set_title(f"{title}{': ' if title else ''}{label} (paper Figs. {figs})", fontsize=10)
-        ax.legend(fontsize=8, frameon=False)
-        paths.append(_save(fig, out_dir / f"{name}_{quantity}.png"))
-    return paths
+        guessed = _series(guess.phases, quantity, radius)
+        spec = {
+            "kind": "trajectory",
+            "guess": guessed,
+            "optimum": _series(resim.phases, quantity, radius),
+            "nodes": _series(solution.trajectory.phases, quantity, radius),
+            "end_times": end_times,
+            "ylabel": ylabel,
+            "xmax": max(end_times[-1], float(guessed[0][-1])) * 1.01,
+            "title": f"{title}{': ' if title else ''}{label} (paper Figs. {figs})",
+        }
+        jobs.append((spec, out_dir / f"{name}_{quantity}.png"))
+    return jobs
 
 
 def _case_label(summary: Mapping[str, Any]) -> str:
@@ -144,42 +117,39 @@ def convergence_figures(
     Returns:
         The two paths written.
     """
-    out_dir = Path(out_dir)
-    paths = []
+    return [draw(spec, path) for spec, path in _convergence_jobs(summaries, Path(out_dir), name)]
+
+
+def _convergence_jobs(summaries, out_dir: Path, name: str) -> list[tuple[dict, Path]]:
+    jobs = []
     for key, ylabel, suffix, title in (
         ("Q", "optimality measure Q [-]", "optimality", "Optimality measure Q per cycle (paper Figs. 4/10)"),
         ("payload_kg", "payload [kg]", "payload_history", "Payload per cycle (paper Figs. 5/11)"),
     ):
-        fig, axes = _figure()
-        ax = axes[0, 0]
-        for i, s in enumerate(summaries):
+        lines = []
+        for s in summaries:
             y = np.asarray([np.nan if v is None else v for v in s["history"][key]], dtype=float)
             if key == "Q":
                 y = np.where(y > 0.0, y, np.nan)
-            ax.plot(np.arange(y.size), y, marker="o", ms=3, lw=1.3, color=f"C{i}", label=_case_label(s))
-        if key == "Q":
-            ax.set_yscale("log")
-        else:
-            scenarios = {s["scenario"] for s in summaries}
-            for scenario in sorted(scenarios):
+            lines.append((y, _case_label(s)))
+        references = []
+        if key != "Q":
+            for scenario in sorted({s["scenario"] for s in summaries}):
                 paper = PAPER.get(scenario, {}).get("payload_kg")
                 if paper is not None:
-                    ax.axhline(paper, color="0.3", lw=0.8, ls=":", zorder=0)
-                    ax.annotate(
-                        f"paper {SCENARIO_LABELS.get(scenario, scenario)}: {paper:.0f} kg",
-                        (0.0, paper),
-                        xycoords=("axes fraction", "data"),
-                        xytext=(4, 3),
-                        textcoords="offset points",
-                        fontsize=7,
-                        color="0.3",
+                    references.append(
+                        (paper, f"paper {SCENARIO_LABELS.get(scenario, scenario)}: {paper:.0f} kg")
                     )
-        _style(ax, "cycle", ylabel)
-        ax.xaxis.get_major_locator().set_params(integer=True)
-        ax.set_title(title, fontsize=10)
-        ax.legend(fontsize=8, frameon=False)
-        paths.append(_save(fig, out_dir / f"{name}_{suffix}.png"))
-    return paths
+        spec = {
+            "kind": "history",
+            "lines": lines,
+            "log": key == "Q",
+            "references": references,
+            "ylabel": ylabel,
+            "title": title,
+        }
+        jobs.append((spec, out_dir / f"{name}_{suffix}.png"))
+    return jobs
 
 
 def propellant_figure(
@@ -213,42 +183,21 @@ def propellant_figure(
         cases = [nominal, *cases]
     order = {"nominal": 0, "1": 1, "2": 2}
     cases.sort(key=lambda s: (order.get(s["scenario"], 3), s["transcription"]))
-    labels = [_case_label(s).replace(", ", "\n") for s in cases]
-    x = np.arange(len(cases))
-    fig, axes = _figure(1, 2, size=(11.0, 4.4))
-    ax, bx = axes[0]
-    bottom = np.zeros(len(cases))
-    for k, color in zip((1, 2, 3), ("C0", "C1", "C2"), strict=True):
-        mp = np.asarray([s.get(f"mp{k}_kg", math.nan) for s in cases], dtype=float) * 1e-3
-        ax.bar(x, mp, 0.6, bottom=bottom, color=color, label=f"stage {k}")
-        for xi, b, m in zip(x, bottom, mp, strict=True):
-            if m > 1.5:
-                ax.text(xi, b + m / 2, f"{m:.2f}", ha="center", va="center", fontsize=7, color="white")
-        bottom = bottom + mp
-    _style(ax, "", "propellant mass [t]")
-    ax.set_xticks(x, labels, fontsize=8)
-    ax.set_title("Propellant distribution (paper Fig. 3)", fontsize=10)
-    ax.legend(fontsize=8, frameon=False, loc="upper center", ncol=3)
-    ax.set_ylim(0.0, bottom.max() * 1.2)
-
-    payload = np.asarray([s["payload_kg"] for s in cases], dtype=float)
-    colors = [f"C{3 + order.get(s['scenario'], 3)}" for s in cases]
-    bars = bx.bar(x, payload, 0.6, color=colors)
-    for bar, value in zip(bars, payload, strict=True):
-        bx.text(
-            bar.get_x() + bar.get_width() / 2, value, f"{value:.1f}", ha="center", va="bottom", fontsize=7
-        )
     paper = [PAPER.get(s["scenario"], {}).get("payload_kg") for s in cases]
-    px = [xi for xi, p in zip(x, paper, strict=True) if p is not None]
-    bx.plot(
-        px, [p for p in paper if p is not None], ls="none", marker="_", ms=22, mew=2, color="k", label="paper"
-    )
-    _style(bx, "", "payload [kg]")
-    bx.set_xticks(x, labels, fontsize=8)
-    bx.set_title("Payload", fontsize=10)
-    bx.legend(fontsize=8, frameon=False, loc="upper left")
-    bx.set_ylim(0.0, max(np.nanmax(payload), max(p for p in paper if p is not None)) * 1.15)
-    return [_save(fig, Path(out_dir) / f"{name}.png")]
+    spec = {
+        "kind": "propellant",
+        "labels": [_case_label(s).replace(", ", "\n") for s in cases],
+        "stages_t": [
+            np.asarray([s.get(f"mp{k}_kg", math.nan) for s in cases], dtype=float) * 1e-3 for k in (1, 2, 3)
+        ],
+        "payload": np.asarray([s["payload_kg"] for s in cases], dtype=float),
+        "colors": [f"C{3 + order.get(s['scenario'], 3)}" for s in cases],
+        "paper": (
+            [xi for xi, p in enumerate(paper) if p is not None],
+            [p for p in paper if p is not None],
+        ),
+    }
+    return [draw(spec, Path(out_dir) / f"{name}.png")]
 
 
 def loads_figure(
@@ -267,6 +216,12 @@ def loads_figure(
     Returns:
         The one path written.
     """
+    return [
+        draw(spec, path) for spec, path in _loads_jobs(solution, Path(out_dir), name, resim, limits, title)
+    ]
+
+
+def _loads_jobs(solution, out_dir: Path, name, resim, limits, title) -> list[tuple[dict, Path]]:
     from .._solve import simulate
     from ..scenarios.ascent import problem_limits
     from .json_io import load_histories
@@ -276,29 +231,121 @@ def loads_figure(
     loads = load_histories(solution.problem, resim, solution.trajectory.p)
     end_times = [float(t) for t in np.asarray(solution.trajectory.phase_end_times)]
     t = np.concatenate(loads["t_s"])
-    fig, axes = _figure(2, 1, size=(7.0, 6.0))
-    for ax, key, limit, factor, ylabel in (
-        (axes[0, 0], "q_pa", limits.get("max_q_pa"), 1e-3, "dynamic pressure q [kPa]"),
-        (axes[1, 0], "axial_g", limits.get("max_axial_g"), 1.0, "axial load factor (T - D) / (m g0) [-]"),
+    panels = []
+    for key, limit, factor, ylabel in (
+        ("q_pa", limits.get("max_q_pa"), 1e-3, "dynamic pressure q [kPa]"),
+        ("axial_g", limits.get("max_axial_g"), 1.0, "axial load factor (T - D) / (m g0) [-]"),
     ):
         y = np.concatenate(loads[key]) * factor
-        ax.plot(t, y, **_OPT, label="optimum (re-simulated)")
-        if limit is not None:
-            ax.axhline(limit * factor, color="C3", lw=1.2, ls="--", label=f"limit {limit * factor:g}")
-        _phase_lines(ax, end_times)
-        _style(ax, "time [s]", ylabel)
         # q is zero outside the atmosphere: its panel shows the atmospheric flight only.
         loaded = t[y > 1e-3 * np.max(y)] if key == "q_pa" and np.max(y) > 0.0 else t
-        ax.set_xlim(0.0, min(float(loaded[-1]) * 1.15, end_times[-1]) * 1.01)
-        ax.legend(fontsize=8, frameon=False)
-    axes[0, 0].set_title(f"{title}{': ' if title else ''}Structural loads", fontsize=10)
-    return [_save(fig, Path(out_dir) / f"{name}_loads.png")]
+        panels.append(
+            {
+                "y": y,
+                "limit": None if limit is None else limit * factor,
+                "ylabel": ylabel,
+                "xmax": min(float(loaded[-1]) * 1.15, end_times[-1]) * 1.01,
+            }
+        )
+    spec = {
+        "kind": "loads",
+        "t": t,
+        "panels": panels,
+        "end_times": end_times,
+        "title": f"{title}{': ' if title else ''}Structural loads",
+    }
+    return [(spec, out_dir / f"{name}_loads.png")]
 
 
-def case_figures(solution, summary: Mapping[str, Any], out_dir: str | Path, resim=None) -> list[Path]:
-    """All figures of one case: trajectory, loads and convergence figures, named after the case."""
+def case_figures(
+    solution, summary: Mapping[str, Any], out_dir: str | Path, resim=None, worker: FigureWorker | None = None
+) -> list[Path]:
+    """All figures of one case: trajectory, loads and convergence figures, named after the case.
+
+    Arguments:
+        worker: a `FigureWorker` to draw about half the figures in a second process (None: all here).
+    """
     name = f"vlm1_{summary['scenario']}_{summary['transcription']}"
-    paths = trajectory_figures(solution, out_dir, name, resim=resim, title=_case_label(summary))
+    out_dir = Path(out_dir)
+    title = _case_label(summary)
     limits = {key: summary.get(key) for key in ("max_q_pa", "max_axial_g")}
-    paths += loads_figure(solution, out_dir, name, resim=resim, limits=limits, title=_case_label(summary))
-    return paths + convergence_figures([summary], out_dir, name)
+    jobs = _trajectory_jobs(solution, out_dir, name, resim, None, title)
+    jobs += _loads_jobs(solution, out_dir, name, resim, limits, title)
+    jobs += _convergence_jobs([summary], out_dir, name)
+    if worker is None:
+        return [draw(spec, path) for spec, path in jobs]
+    # The worker, warmed up while this process solved, takes the log-scale figure (matplotlib's
+    # mathtext parser, which draws its tick labels, is slow to start) and every second other one.
+    theirs = [k for k, (spec, _) in enumerate(jobs) if spec.get("log")]
+    rest = [k for k in range(len(jobs)) if k not in theirs]
+    theirs += rest[0::2]
+    worker.send([jobs[k] for k in theirs])
+    paths = {k: draw(*jobs[k]) for k in rest[1::2]}
+    paths.update(zip(theirs, worker.result(), strict=True))
+    return [paths[k] for k in range(len(jobs))]
+
+
+class FigureWorker:
+    """A second Python process that draws figures; start it before a solve, send it jobs after.
+
+    It runs `_draw.py` by path (no stagejax, no JAX import), so it starts on the other core while this
+    process solves, and has matplotlib imported by the time the figures are due. Whatever it fails to
+    draw (it could not start, it crashed) is drawn in this process instead, with one warning.
+    """
+
+    def __init__(self):
+        import subprocess
+
+        from . import _draw
+
+        self._jobs: list = []
+        self._stderr = tempfile.TemporaryFile()  # a file, not a pipe: it cannot fill up and block
+        boot = "import runpy, sys; runpy.run_path(sys.argv[1], run_name='__main__')"
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-c", boot, _draw.__file__],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=self._stderr,
+            )
+        except OSError:
+            self._proc = None
+
+    def send(self, jobs: list[tuple[dict, Path]]) -> None:
+        """Hand `jobs` ((spec, path) pairs) to the worker; it draws them in order."""
+        self._jobs = list(jobs)
+        if self._proc is not None:
+            try:
+                self._proc.stdin.write(pickle.dumps(self._jobs))
+                self._proc.stdin.close()
+            except OSError:
+                pass
+
+    def result(self) -> list[Path]:
+        """The paths of the jobs sent, once drawn (by the worker, or here where it failed)."""
+        written, err = [], b""
+        if self._proc is not None:
+            out = self._proc.stdout.read()
+            self._proc.wait()
+            self._stderr.seek(0)
+            err = self._stderr.read()
+            # The worker prints each path once its file is written: a crash leaves the rest missing.
+            written = [Path(line) for line in out.decode().splitlines()]
+        missing = self._jobs[len(written) :]
+        if missing:
+            detail = err.decode(errors="replace").strip().splitlines()[-1:] if err else ["did not start"]
+            warnings.warn(
+                f"stagejax figures: the figure worker failed ({detail[0] if detail else 'no message'}); "
+                f"drawing {len(missing)} figure(s) here.",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            written += [draw(spec, path) for spec, path in missing]
+        return written
+
+    def close(self) -> None:
+        """Stop the worker if it is still running (e.g. the solve failed before the figures)."""
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+        self._stderr.close()

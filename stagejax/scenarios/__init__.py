@@ -8,8 +8,16 @@ from .vlm1 import SCENARIOS as SCENARIOS
 from .vlm1 import VLM1Guess as VLM1Guess
 from .vlm1 import solve_vlm1 as solve_vlm1
 from .vlm1 import vlm1_problem as vlm1_problem
-from .vlm1_design import optimize_propellant_scale as optimize_propellant_scale
 from .vlm1_sweep import VLM1Family as VLM1Family
 from .vlm1_sweep import payload_sensitivities as payload_sensitivities
 from .vlm1_sweep import sweep_vlm1 as sweep_vlm1
 from .vlm1_sweep import vlm1_family as vlm1_family
+
+
+def __getattr__(name):
+    # The optax design loop is imported on first use: optax is not needed to solve.
+    if name == "optimize_propellant_scale":
+        from .vlm1_design import optimize_propellant_scale
+
+        return optimize_propellant_scale
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,7 +8,6 @@ Forward-mode differentiation through the integrator (`diffrax.ForwardMode`) feed
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -22,11 +21,12 @@ class MultipleShooting(AbstractTranscription):
 
     Arguments:
         segments: segments per phase (an integer, or one per phase).
-        solver: a diffrax solver (explicit Runge-Kutta; default Tsit5, fifth order).
+        solver: a diffrax solver (explicit Runge-Kutta; default None: `diffrax.Tsit5()`, fifth order).
         substeps: fixed integration steps per segment.
     """
 
-    solver: diffrax.AbstractSolver = diffrax.Tsit5()
+    # None rather than a Tsit5 instance: diffrax is imported where the defects are traced, not with stagejax.
+    solver: object = None
     substeps: int = eqx.field(static=True, default=4)
 
     def __check_init__(self):
@@ -75,10 +75,12 @@ class MultipleShooting(AbstractTranscription):
             F = eval_dynamics(problem, groups, ts, xs, us, d.p)
             return jnp.concatenate([h[i] * F[i] for i in range(P)]) / scale
 
+        import diffrax
+
         y0 = jnp.concatenate([X[i][:-1] for i in range(P)]) / scale
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(field),
-            self.solver,
+            diffrax.Tsit5() if self.solver is None else self.solver,
             t0=0.0,
             t1=1.0,
             dt0=1.0 / self.substeps,
