@@ -56,6 +56,7 @@ __all__ = [
     "cache_dir",
     "compile_program",
     "enable_cache",
+    "memoized",
     "program_records",
     "recorded_programs",
     "CompiledProgram",
@@ -77,6 +78,7 @@ _XLA_CACHE_BYTES = 2 * 1024**3
 _lock = threading.Lock()
 _state: dict = {"dir": None, "checked": False, "warned": set(), "executables": False}
 _memory: collections.OrderedDict = collections.OrderedDict()
+_memo: collections.OrderedDict = collections.OrderedDict()
 _recorders: list[list] = []
 
 
@@ -450,3 +452,45 @@ def compile_program(
         while len(_memory) > _MEMORY_SIZE:
             _memory.popitem(last=False)
     return _record(program)
+
+
+def memoized(name: str, fn: Callable, *args):
+    """`fn(*args)` for a result decided by the arguments alone, kept in the cache directory (`memo/`).
+
+    For the structure a run derives from a problem before compiling anything (index maps, sparsity
+    patterns and colourings, shape checks): the key is the fingerprint of `fn` and `args`, array values
+    included, so only the same problem finds the entry. The result must pickle. Without a cache, or
+    with arguments the fingerprint cannot vouch for, `fn(*args)` is simply called.
+    """
+    root = enable_cache()
+    key = fingerprint(name, fn, args, None, values=True) if root is not None else None
+    if key is None:
+        return fn(*args)
+    if key in _memo:
+        _memo.move_to_end(key)
+        return _memo[key]
+    path = root / "memo" / f"{name}-{key[:40]}.pkl"
+    try:
+        with open(path, "rb") as f:
+            (result,) = pickle.load(f)
+        os.utime(path)
+    except Exception as err:
+        if not isinstance(err, FileNotFoundError):
+            _warn_once(f"read:{path.name}", f"ignoring the unreadable entry {path} ({err}).")
+        result = fn(*args)
+        try:
+            path.parent.mkdir(exist_ok=True)
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+            with open(tmp, "wb") as f:
+                pickle.dump((result,), f)
+            os.replace(tmp, path)
+            entries = sorted(path.parent.glob("*.pkl"), key=lambda f: f.stat().st_mtime)
+            for old in entries[:-_STORED_PROGRAMS]:
+                old.unlink(missing_ok=True)
+        except Exception as err:  # full disk, a result that does not pickle: computed every run
+            _warn_once("write-memo", f"could not store {path.name} ({err}).")
+    _memo[key] = result
+    while len(_memo) > _MEMORY_SIZE:
+        _memo.popitem(last=False)
+    return result
+

@@ -179,14 +179,20 @@ def _user_class(cls: type, out: list, seen: dict) -> None:
             _fingerprint(value, out, True, seen)
 
 
-def fingerprint(name: str, fn: Callable, args: tuple, options: dict | None) -> str | None:
-    """The stored-program key of `fn(*args)`, or None when the structure holds unvouched code."""
+def fingerprint(
+    name: str, fn: Callable, args: tuple, options: dict | None, values: bool = False
+) -> str | None:
+    """The stored-program key of `fn(*args)`, or None when the structure holds unvouched code.
+
+    Arguments:
+        values: let the arrays of `args` count by their values too, not by shape and dtype only.
+    """
     out: list = [("name", name), ("env", _environment_digest()), ("backend", jax.default_backend())]
     out.append(("x64", bool(jax.config.jax_enable_x64)))
     out.append(("options", tuple(sorted((options or {}).items()))))
     try:
         _fingerprint(fn, out, True, {})
-        _fingerprint(args, out, False, {})
+        _fingerprint(args, out, values, {})
     except _Untrusted:
         return None
     return hashlib.sha256(repr(out).encode()).hexdigest()

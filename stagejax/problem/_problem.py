@@ -109,6 +109,12 @@ class Boundary(eqx.Module):
     p: dict
 
 
+def _output_shape(dynamics, x0, m: int, p: dict):
+    # The shape of f(t, x, u, p) (a shape evaluation, kept in the cache: stagejax._cache.memoized).
+    out = jax.eval_shape(dynamics, 0.0, x0, jnp.zeros(m), p)
+    return getattr(out, "shape", repr(out))
+
+
 class Problem(eqx.Module):
     """A multi-phase optimal control problem in Mayer form.
 
@@ -226,10 +232,12 @@ class Problem(eqx.Module):
                     )
             if i not in checked:
                 continue
-            out = jax.eval_shape(ph.dynamics, 0.0, self.x0, jnp.zeros(m), p)
-            if getattr(out, "shape", None) != (n,):
+            from .._cache import memoized
+
+            shape = memoized("dynamics_shape", _output_shape, ph.dynamics, self.x0, m, p)
+            if shape != (n,):
                 raise ValueError(
-                    f"phase '{ph.name}': dynamics returns shape {getattr(out, 'shape', out)} but the "
+                    f"phase '{ph.name}': dynamics returns shape {shape} but the "
                     f"problem has {n} states {self.state_names}; f(t, x, u, p) must return ({n},)."
                 )
         validate_path(self)

@@ -300,25 +300,41 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     Raises:
         ValueError: on a bad segment count.
     """
-    g = grid(problem, transcription)
-    rows = row_patterns(problem, transcription, g)
+    from .._cache import memoized
+
+    structure = memoized("structure", _structure, problem, transcription)
+    g, boundary_rows, eq_pattern, band, ineq_pattern = structure
     lower, upper = decision_bounds(problem, g.layout)
-    has_path_ineq = g.path is not None and g.path.num_ineq > 0
     return TranscribedProblem(
         problem,
         transcription,
         g.layout,
         jnp.asarray(lower),
         jnp.asarray(upper),
-        color_pattern(rows.defects + rows.path_eq, g.layout.size),
-        jnp.asarray(rows.boundary.astype(np.int32)),
+        eq_pattern,
+        jnp.asarray(boundary_rows),
         g.num_eq,
         g.num_ineq,
         phase_groups(problem),
+        band,
+        path=g.path,
+        ineq_pattern=ineq_pattern,
+    )
+
+
+def _structure(problem: Problem, transcription: AbstractTranscription):
+    # What `transcribe` derives from the problem's structure (index maps, sparsity, colourings): the same
+    # for every run of one problem, so it is kept in the cache (`stagejax._cache.memoized`).
+    g = grid(problem, transcription)
+    rows = row_patterns(problem, transcription, g)
+    has_path_ineq = g.path is not None and g.path.num_ineq > 0
+    return (
+        g,
+        rows.boundary.astype(np.int32),
+        color_pattern(rows.defects + rows.path_eq, g.layout.size),
         # Defect, path and state continuity rows in mesh order are block tridiagonal once the global
         # columns are held out; the other boundary rows form the border (ESGRA's structured
         # factorisation).
         band_structure(problem, g, rows),
-        path=g.path,
-        ineq_pattern=color_pattern(rows.path_ineq, g.layout.size) if has_path_ineq else None,
+        color_pattern(rows.path_ineq, g.layout.size) if has_path_ineq else None,
     )
