@@ -6,7 +6,7 @@ the CasADi + IPOPT peer's whole process (model build, its own forward-simulated 
 `benchmarks/peers/casadi_vlm1.py --guess own`) in the same run:
 
 - `cli`: the README's main job, `stagejax solve vlm1` (scenario 1, collocation, 20 segments per phase:
-  guess, solve, re-simulation, tables, six figures, JSON);
+  guess, solve, re-simulation, tables, seven figures, JSON);
 - `library`: `stagejax.solve` of the same case from a Python script (no re-simulation, no figures);
 - `sweep`: `stagejax sweep vlm1 --scenario 2` over a 2 x 2 grid in one batch of 4 (its first batch).
 
