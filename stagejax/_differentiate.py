@@ -39,7 +39,7 @@ class Optimum(eqx.Module):
 
 
 def solve_transcribed(
-    tp: TranscribedProblem, z0: Array, solver: ESGRA | None = None, throw: bool = False
+    tp: TranscribedProblem, z0: Array, solver: ESGRA | None = None, *, throw: bool = False
 ) -> Optimum:
     """Solve a transcribed problem from the guess z0, differentiably in the problem's numeric leaves.
 

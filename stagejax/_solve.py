@@ -65,6 +65,11 @@ class OCPSolution(eqx.Module):
         return self.result.status
 
     @property
+    def status_name(self) -> str:
+        """The status's short name ("converged", "max_cycles", "step_failed", ...)."""
+        return self.result.status_name
+
+    @property
     def cycles(self) -> int:
         return int(self.result.iterations)
 
@@ -80,6 +85,7 @@ def solve(
     transcription: AbstractTranscription | None = None,
     solver: ESGRA | None = None,
     guess: Array | None = None,
+    *,
     throw: bool = False,
 ) -> OCPSolution:
     """Solve a multi-phase optimal control problem.

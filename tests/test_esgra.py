@@ -202,6 +202,7 @@ def test_infeasible_problem_reports_restoration_failure(case):
     assert not bool(sol.success)
     assert sol.status == Status.restoration_failed
     assert sol.message.startswith("restoration failed: the constraints could not be satisfied")
+    assert sol.status_name == "restoration_failed"
     assert np.all(np.isfinite(np.asarray(sol.x)))
     with pytest.raises(Exception, match="restoration failed: the constraints could not be satisfied"):
         jax.block_until_ready(minimize(nlp, x0, SOLVER, throw=True))
@@ -369,6 +370,8 @@ def test_vmap_over_perturbed_problems_equals_loop():
         m == (Status[Status.restoration_failed] if bad else Status[Status.converged])
         for m, bad in zip(messages, np.asarray(infeasible), strict=True)
     )
+    expected = ["restoration_failed" if bad else "converged" for bad in np.asarray(infeasible)]
+    assert list(sols.status_name) == expected
     assert np.all(np.isfinite(np.asarray(sols.x)))
 
 

@@ -51,5 +51,6 @@ def test_unreachable_orbit_fails_with_restoration_status():
     sol = solve_vlm1("1", "collocation", SEGMENTS, data=far)
     assert not sol.success
     assert sol.result.status == Status.restoration_failed
+    assert sol.status_name == "restoration_failed"
     assert "constraints could not be satisfied" in str(sol.status)
     assert np.all(np.isfinite(np.asarray(sol.z)))

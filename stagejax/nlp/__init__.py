@@ -23,6 +23,7 @@ from ._solution import Solution as Solution
 from ._solution import Status as Status
 from ._solution import status_code as status_code
 from ._solution import status_message as status_message
+from ._solution import status_name as status_name
 from ._step_rule import AbstractStepRule as AbstractStepRule
 from ._step_rule import BacktrackingStep as BacktrackingStep
 from ._step_rule import QuadraticStep as QuadraticStep

@@ -69,6 +69,7 @@ def minimize(
     nlp: NLP,
     x0,
     solver: ESGRA | None = None,
+    *,
     throw: bool = True,
     adjoint: ImplicitAdjoint | None = None,
 ) -> Solution:

@@ -61,6 +61,14 @@ def status_message(code) -> str:
     return Status._index_to_message[int(code)]
 
 
+_NAMES = {status_code(item): name for name, item in Status._name_to_item.items()}
+
+
+def status_name(code) -> str:
+    """The short name of a `Status` code: its member's name ("converged", "max_cycles", ...)."""
+    return _NAMES[int(code)]
+
+
 class Multipliers(eqx.Module):
     """Lagrange multipliers at the returned point.
 
@@ -171,6 +179,15 @@ class Solution(eqx.Module):
         if codes.ndim == 0:
             return Status._index_to_message[int(codes)]
         return np.vectorize(lambda c: Status._index_to_message[int(c)])(codes)
+
+    @property
+    def status_name(self) -> str | np.ndarray:
+        """The status's short name, its member's name ("converged", "step_failed", ...); an array of
+        them for a batch; only outside jit."""
+        codes = _codes(self.status)
+        if codes.ndim == 0:
+            return status_name(codes)
+        return np.vectorize(status_name, otypes=[object])(codes)
 
     @property
     def code(self) -> Array:
