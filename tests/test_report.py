@@ -160,3 +160,44 @@ def test_propellant_and_convergence_figures_are_written(tmp_path):
     ]
     for path in paths:
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+
+
+def _history_jobs(folder):
+    from stagejax.report.figures import _convergence_jobs
+
+    return _convergence_jobs(_cases()[2:4], folder, "case")
+
+
+def test_figure_worker_draws_the_same_files_as_this_process(tmp_path):
+    from stagejax.report._draw import draw
+    from stagejax.report.figures import FigureWorker
+
+    here = [draw(spec, path) for spec, path in _history_jobs(tmp_path / "here")]
+    worker = FigureWorker()
+    try:
+        worker.send(_history_jobs(tmp_path / "there"))
+        there = worker.result()
+    finally:
+        worker.close()
+    assert (
+        [p.name for p in there]
+        == [p.name for p in here]
+        == ["case_optimality.png", "case_payload_history.png"]
+    )
+    for a, b in zip(here, there, strict=True):
+        assert a.read_bytes() == b.read_bytes()
+
+
+def test_figure_worker_that_cannot_start_leaves_the_figures_to_this_process(tmp_path, monkeypatch):
+    import sys
+
+    from stagejax.report.figures import FigureWorker
+
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "no-python"))
+    worker = FigureWorker()
+    worker.send(_history_jobs(tmp_path))
+    with pytest.warns(RuntimeWarning, match="figure worker failed .*drawing 2 figure"):
+        paths = worker.result()
+    worker.close()
+    assert [p.name for p in paths] == ["case_optimality.png", "case_payload_history.png"]
+    assert all(p.stat().st_size > 5000 for p in paths)
