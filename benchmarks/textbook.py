@@ -93,7 +93,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="coarser meshes (half the segments)")
     parser.add_argument("--markdown", help="also write the table to this file")
+    parser.add_argument("--problems", help="comma-separated problem names to run (default: all)")
+    parser.add_argument("--transcriptions", default="HS,MS", help="comma-separated: HS, MS (default both)")
     args = parser.parse_args(argv)
+    only = None if args.problems is None else set(args.problems.split(","))
+    kinds = tuple(k.strip() for k in args.transcriptions.split(",") if k.strip())
 
     import stagejax as sj
     from stagejax.transcription import transcribe
@@ -106,7 +110,9 @@ def main(argv=None) -> int:
     notes = []
     print(header, flush=True)
     for name, build, guess_fn, segs, opts, measure, published in cases(args.quick):
-        for kind in ("HS", "MS"):
+        if only is not None and name not in only:
+            continue
+        for kind in kinds:
             method = sj.HermiteSimpson(segments=segs) if kind == "HS" else sj.MultipleShooting(segments=segs)
             problem = problem_for(name, build, kind)
             solver = sj.ESGRA(max_cycles=500, **opts)

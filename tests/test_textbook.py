@@ -70,6 +70,21 @@ def test_delta3_with_mass_drops_and_unit_thrust_direction():
     np.testing.assert_allclose(norms, 1.0, atol=1e-9)
 
 
+@pytest.mark.slow
+def test_delta3_multiple_shooting_thrusts_along_the_unit_direction():
+    # Multiple shooting, 10 segments per phase: the controls are linear between the nodes, where
+    # |u| = 1 holds, and the thrust acts along u / |u| (delta3_problem(midpoints=False)). Along u itself
+    # |u| < 1 between nodes cost 1.3e-3 of the final mass at this mesh.
+    sol = sj.solve(D.delta3_problem(midpoints=False), sj.MultipleShooting(segments=10))
+    assert sol.success, sol.result.message
+    traj = sol.trajectory
+    mf, tf = float(traj.phases[-1].x[-1, 6]), float(traj.phases[-1].t[-1])
+    assert abs(mf / D.PUBLISHED_FINAL_MASS - 1) < 1e-5
+    assert abs(tf / D.PUBLISHED_FINAL_TIME - 1) < 1e-5
+    norms = np.concatenate([np.linalg.norm(np.asarray(ph.u), axis=1) for ph in traj.phases])
+    np.testing.assert_allclose(norms, 1.0, atol=1e-9)
+
+
 def test_shuttle_maximum_crossrange():
     # Hermite-Simpson with 40 segments: ~2e-6 from 34.1412 deg (20 segments: 1e-4), from a guess built
     # in physical units (straight lines between the entry and terminal states, `guess_from`).

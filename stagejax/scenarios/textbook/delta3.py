@@ -52,12 +52,18 @@ TIME = LENGTH / SPEED
 
 
 class DeltaDynamics(eqx.Module):
-    """(r, v, m)' of one phase: constant thrust [N] and mass flow [kg/s]."""
+    """(r, v, m)' of one phase: constant thrust [N] and mass flow [kg/s].
+
+    With `normalize` the thrust acts along u / |u| (the direction of the control), else along u.
+    """
 
     thrust: Array
     mdot: Array
+    normalize: bool = eqx.field(static=True, default=False)
 
     def __call__(self, t, x, u, p):
+        if self.normalize:
+            u = u / jnp.sqrt(jnp.dot(u, u))
         r, v, m = x[:3], x[3:6], x[6]
         rn = jnp.sqrt(jnp.dot(r, r))
         omega = jnp.array([0.0, 0.0, OMEGA_E])
@@ -156,10 +162,12 @@ def delta3_problem(tilts=GUESS_TILTS, second_duration: float = 663.0, midpoints:
     """Betts' Delta III problem: four phases, mass drops at staging, |u| = 1, |r| >= R_E.
 
     The thrust direction's components are `Free` controls. With Hermite-Simpson they need a value at
-    every midpoint (`midpoints=True`), where |u| = 1 is enforced too; with multiple shooting, whose path
-    points are the nodes only, give `midpoints=False`: a midpoint value would then be unconstrained
-    (|u| could grow without bound between nodes), while a control linear between unit node values has
-    |u| <= 1 (the published optimum is approached as the mesh is refined).
+    every midpoint (`midpoints=True`), where |u| = 1 is enforced too. With multiple shooting, whose path
+    points are the nodes only, give `midpoints=False`: a midpoint value would then be unconstrained. The
+    control is then linear between unit node values, so |u| < 1 between nodes; the thrust acts along
+    u / |u| there (`DeltaDynamics(normalize=True)`), a unit vector everywhere, and |u| = 1 at the nodes
+    fixes the scale of u. (Along u itself the thrust would lose a part of order h^2 between nodes and
+    the optimum would be approached only at second order in the segment length.)
 
     Arguments:
         tilts: per phase, the guessed thrust direction's tilt from the launch vertical towards east
@@ -188,7 +196,7 @@ def delta3_problem(tilts=GUESS_TILTS, second_duration: float = 663.0, midpoints:
         phases.append(
             Phase(
                 name,
-                DeltaDynamics(jnp.asarray(thrust), jnp.asarray(mdot)),
+                DeltaDynamics(jnp.asarray(thrust), jnp.asarray(mdot), normalize=not midpoints),
                 _direction_guess(*tilt, midpoints),
                 duration=duration,
                 duration_bounds=(1.0, SECOND_BURN) if name == "second" else None,
