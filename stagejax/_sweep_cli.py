@@ -143,7 +143,8 @@ def run_sweep_command(args) -> int:
     print(
         f"{converged.sum()}/{converged.size} cases converged; payload {np.nanmin(payload):.2f} .. "
         f"{np.nanmax(payload):.2f} kg (nominal {result.nominal.get('payload_kg', float('nan')):.2f} kg); "
-        f"{len(result.computed_batches)} batches computed, compile {result.compile_s:.1f} s, "
+        f"{len(result.computed_batches)} batches computed, compile {result.compile_s:.1f} s (summed over "
+        f"programs compiled side by side), "
         f"solve {result.solve_s:.1f} s"
     )
     for path in result.files:

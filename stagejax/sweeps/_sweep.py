@@ -9,6 +9,7 @@ arguments recomputes nothing. Failed cases are kept and flagged, never dropped.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import hashlib
 import itertools
@@ -51,7 +52,8 @@ class SweepResult:
         key: hash of the arguments (the checkpoint folder name).
         computed_batches: ids of the batches solved by this call (empty on a complete resume).
         files: paths written (CSV, NPZ, figures).
-        compile_s, solve_s: compile time and the time spent solving batches in this call [s].
+        compile_s, solve_s: compile time (summed over the programs: the nominal case's and the batch's
+            overlap, so it can exceed the wall time) and the time spent solving batches in this call [s].
     """
 
     label: str
@@ -274,18 +276,11 @@ def sweep(
         }
         (folder / "arguments.json").write_text(json.dumps(arguments, indent=1))
 
-    compile_s = 0.0
-    nominal_record: dict[str, float] = {}
-    if isinstance(warm_start, str) and warm_start == "nominal":
-        z_start, nominal_record, compile_s = _base_solve(family, solver, folder, write)
-    elif isinstance(warm_start, str):
-        z_start = np.asarray(family.base().guess())
-    else:
+    if not isinstance(warm_start, str):
         z_start = np.asarray(warm_start, dtype=float)
         n = family.base().layout.size
         if z_start.shape != (n,):
             raise ValueError(f"sweep(warm_start=...) must have shape ({n},); got {z_start.shape}.")
-
     n_cases = cases.shape[0]
     n_batches = -(-n_cases // batch)
     results: list[dict[str, np.ndarray] | None] = [None] * n_batches
@@ -293,37 +288,52 @@ def sweep(
         for b in range(n_batches):
             results[b] = _load(folder / f"batch_{b:05d}.npz")
     todo = [b for b in range(n_batches) if results[b] is None]
-    done = n_cases - sum(min(batch, n_cases - b * batch) for b in todo)
-    done_before = done
-    started = time.perf_counter()
-    if progress:
-        _progress(done, n_cases, started, 0)
-    computed, solve_s = [], 0.0
-    run = None
-    z0 = np.tile(z_start, (batch, 1))
-    for b in todo:
-        rows = cases[b * batch : (b + 1) * batch]
-        k = rows.shape[0]
-        padded = np.tile(nominal_row, (batch, 1))
-        padded[:k, columns_of] = rows
-        if run is None:
-            run, seconds = compile_batch(family, padded, z0, solver, shard=shard)
-            compile_s += seconds
-        t = time.perf_counter()
-        r = run(padded, z0)
-        arrays = {k2: v[:k] for k2, v in _flatten_result(gather(r)).items()}
-        arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
-        solve_s += time.perf_counter() - t
-        arrays["values"] = rows
-        if write:
-            _write_atomic(folder / f"batch_{b:05d}.npz", arrays)
-            with open(folder / "computed.log", "a") as log:
-                log.write(f"{b}\n")
-        results[b] = arrays
-        computed.append(b)
-        done += k
+    # The batch program depends on the shapes only: it is got (traced and compiled, or loaded) in a
+    # second thread while this one solves the nominal case. XLA compiles without holding the GIL, so on
+    # a cold start the two compiles overlap.
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pending = None
+        if todo:
+            template = np.tile(nominal_row, (batch, 1)), np.zeros((batch, family.base().layout.size))
+            pending = pool.submit(compile_batch, family, *template, solver, shard=shard)
+        compile_s = 0.0
+        nominal_record: dict[str, float] = {}
+        if isinstance(warm_start, str) and warm_start == "nominal":
+            z_start, nominal_record, compile_s = _base_solve(family, solver, folder, write)
+        elif isinstance(warm_start, str):
+            z_start = np.asarray(family.base().guess())
+
+        done = n_cases - sum(min(batch, n_cases - b * batch) for b in todo)
+        done_before = done
+        started = time.perf_counter()
         if progress:
-            _progress(done, n_cases, started, done - done_before)
+            _progress(done, n_cases, started, 0)
+        computed, solve_s = [], 0.0
+        run = None
+        z0 = np.tile(z_start, (batch, 1))
+        for b in todo:
+            rows = cases[b * batch : (b + 1) * batch]
+            k = rows.shape[0]
+            padded = np.tile(nominal_row, (batch, 1))
+            padded[:k, columns_of] = rows
+            if run is None:
+                run, seconds = pending.result()
+                compile_s += seconds
+            t = time.perf_counter()
+            r = run(padded, z0)
+            arrays = {k2: v[:k] for k2, v in _flatten_result(gather(r)).items()}
+            arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
+            solve_s += time.perf_counter() - t
+            arrays["values"] = rows
+            if write:
+                _write_atomic(folder / f"batch_{b:05d}.npz", arrays)
+                with open(folder / "computed.log", "a") as log:
+                    log.write(f"{b}\n")
+            results[b] = arrays
+            computed.append(b)
+            done += k
+            if progress:
+                _progress(done, n_cases, started, done - done_before)
 
     merged = {k2: np.concatenate([r[k2] for r in results]) for k2 in results[0]}
     table = case_table(names, cases, merged)
