@@ -470,13 +470,19 @@ def memoized(name: str, fn: Callable, *args):
         _memo.move_to_end(key)
         return _memo[key]
     path = root / "memo" / f"{name}-{key[:40]}.pkl"
+    found = False
     try:
         with open(path, "rb") as f:
             (result,) = pickle.load(f)
         os.utime(path)
-    except Exception as err:
-        if not isinstance(err, FileNotFoundError):
-            _warn_once(f"read:{path.name}", f"ignoring the unreadable entry {path} ({err}).")
+        found = True
+    except FileNotFoundError:
+        pass
+    except Exception as err:  # a truncated or foreign file: computed again and overwritten
+        _warn_once(f"read:{path.name}", f"ignoring the unreadable entry {path} ({err}).")
+    if not found:
+        # Outside the handlers above: an error of fn (bad input) is raised as itself, not as a
+        # consequence of the missing entry.
         result = fn(*args)
         try:
             path.parent.mkdir(exist_ok=True)
@@ -493,4 +499,3 @@ def memoized(name: str, fn: Callable, *args):
     while len(_memo) > _MEMORY_SIZE:
         _memo.popitem(last=False)
     return result
-

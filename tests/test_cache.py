@@ -10,6 +10,7 @@ subprocesses, each with its own cache directory, so that they do not depend on t
 import dataclasses
 import json
 import os
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -204,3 +205,30 @@ def test_corrupt_entries_are_recompiled(tmp_path):
     assert fourth.returncode == 0, fourth.stderr
     assert fourth.stderr.count("ignoring the unreadable stored executable") == 1
     assert fourth.stdout == first.stdout
+
+
+def _doubled(x):
+    return 2.0 * np.asarray(x)
+
+
+def _refused(x):
+    raise ValueError("bad input")
+
+
+def test_memoized_results_come_from_memory_then_disk_and_errors_are_raised_as_themselves():
+    x = np.arange(3.0)
+    first = _cache.memoized("doubled", _doubled, x)
+    np.testing.assert_array_equal(first, [0.0, 2.0, 4.0])
+    assert _cache.memoized("doubled", _doubled, x) is first  # this process: the same object
+    (path,) = (_cache.enable_cache() / "memo").glob(
+        f"doubled-{_cache.fingerprint('doubled', _doubled, (x,), None, values=True)[:40]}.pkl"
+    )
+    # Another process finds the entry on disk: a planted value proves it is read, not recomputed.
+    path.write_bytes(pickle.dumps(("from disk",)))
+    _cache._memo.clear()
+    assert _cache.memoized("doubled", _doubled, x) == "from disk"
+    # Array values are part of the key.
+    np.testing.assert_array_equal(_cache.memoized("doubled", _doubled, x + 1.0), [2.0, 4.0, 6.0])
+    with pytest.raises(ValueError, match="bad input") as info:
+        _cache.memoized("refused", _refused, x)
+    assert info.value.__context__ is None
