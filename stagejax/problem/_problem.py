@@ -323,6 +323,37 @@ def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:
     return _group_phases(problem.phases)
 
 
+def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
+    """`fn(dynamics, *point)` at many points of every phase, one vmapped call per group of phases.
+
+    Arguments:
+        groups: `phase_groups(problem)`.
+        fn: a function of one phase's dynamics and of one point's arrays (e.g. t, x, u).
+        points: per argument of `fn` after the dynamics, a per-phase list of (k_i, ...) arrays.
+
+    Returns:
+        Per phase, the outputs of `fn` at its k_i points (a PyTree with leading axis k_i).
+    """
+    out: list = [None] * len(problem.phases)
+    for group in groups:
+        dyns = [problem.phases[i].dynamics for i in group]
+        arrays = [eqx.filter(dyn, eqx.is_array) for dyn in dyns]
+        static = eqx.filter(dyns[0], eqx.is_array, inverse=True)
+        stacked = jax.tree.map(lambda *a: jnp.stack(a), *arrays)
+        sizes = [points[0][i].shape[0] for i in group]
+        which = jnp.asarray(np.repeat(np.arange(len(group)), sizes))
+
+        def one(j, *point, stacked=stacked, static=static):
+            return fn(eqx.combine(jax.tree.map(lambda a: a[j], stacked), static), *point)
+
+        values = jax.vmap(one)(which, *[jnp.concatenate([arg[i] for i in group]) for arg in points])
+        cuts = np.cumsum(sizes)[:-1]
+        pieces = jax.tree.map(lambda v, cuts=cuts: jnp.split(v, cuts), values)
+        for k, i in enumerate(group):
+            out[i] = jax.tree.map(lambda _, v, k=k: v[k], values, pieces)
+    return out
+
+
 def _group_phases(phases) -> tuple[tuple[int, ...], ...]:
     groups: dict = {}
     for i, ph in enumerate(phases):

@@ -21,6 +21,7 @@ from ..physics import air_flight_path_angle, orbit_of
 from ..physics.dynamics import AscentDynamics
 from ..physics.earth import Earth
 from ..problem import Constant, Free, GravityTurn, Linear, Parameter, Phase, Problem
+from ..problem._problem import at_points_by_group, phase_groups
 from .vehicle_data import VehicleData
 
 CONTROL_NAMES = ("pitch", "yaw")
@@ -148,16 +149,11 @@ def flight_loads(problem: Problem, phases, p) -> list[dict]:
     Returns:
         Per phase, {"q_pa": (k,), "axial_g": (k,)}.
     """
-    out = []
-    for phase, hist in zip(problem.phases, phases, strict=True):
-        dyn = phase.dynamics
-        out.append(
-            {
-                "q_pa": jax.vmap(dyn.dynamic_pressure)(hist.x),
-                "axial_g": jax.vmap(lambda x, dyn=dyn: dyn.axial_load_factor(x, p))(hist.x),
-            }
-        )
-    return out
+    # One vmapped evaluation per group of phases with the same dynamics structure (VLM-1: one group).
+    def loads(dyn, x):
+        return {"q_pa": dyn.dynamic_pressure(x), "axial_g": dyn.axial_load_factor(x, p)}
+
+    return at_points_by_group(problem, phase_groups(problem), loads, [h.x for h in phases])
 
 
 class AscentConstraints(eqx.Module):

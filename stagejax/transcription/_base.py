@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..problem._problem import Problem
+from ..problem._problem import Problem, at_points_by_group
 from ..problem._simulate import control_values
 from ._grid import Decoded
 from ._path import PathPoints
@@ -92,28 +92,7 @@ def state_path_states(problem: Problem, d: Decoded) -> list[tuple[Array, Array, 
 
 def eval_dynamics(problem: Problem, groups, ts: list, xs: list, us: list, p: dict) -> list:
     """Dynamics at many points of every phase: per phase, times (k,), states (k, n), controls (k, m)."""
-    out: list = [None] * len(problem.phases)
-    for group in groups:
-        dyns = [problem.phases[i].dynamics for i in group]
-        arrays = [eqx.filter(dyn, eqx.is_array) for dyn in dyns]
-        static = eqx.filter(dyns[0], eqx.is_array, inverse=True)
-        stacked = jax.tree.map(lambda *a: jnp.stack(a), *arrays)
-        sizes = [ts[i].shape[0] for i in group]
-        which = jnp.asarray(np.repeat(np.arange(len(group)), sizes))
-
-        def one(j, t, x, u, stacked=stacked, static=static):
-            dyn = eqx.combine(jax.tree.map(lambda a: a[j], stacked), static)
-            return dyn(t, x, u, p)
-
-        F = jax.vmap(one)(
-            which,
-            jnp.concatenate([ts[i] for i in group]),
-            jnp.concatenate([xs[i] for i in group]),
-            jnp.concatenate([us[i] for i in group]),
-        )
-        for i, Fi in zip(group, jnp.split(F, np.cumsum(sizes)[:-1]), strict=True):
-            out[i] = Fi
-    return out
+    return at_points_by_group(problem, groups, lambda dyn, t, x, u: dyn(t, x, u, p), ts, xs, us)
 
 
 def controls_at(problem: Problem, i: int, law_params, taus, ts, xs, p) -> Array:
