@@ -44,6 +44,7 @@ import re
 import threading
 import time
 import warnings
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -473,7 +474,7 @@ def memoized(name: str, fn: Callable, *args):
     found = False
     try:
         with open(path, "rb") as f:
-            (result,) = pickle.load(f)
+            (result,) = pickle.loads(zlib.decompress(f.read()))
         os.utime(path)
         found = True
     except FileNotFoundError:
@@ -488,7 +489,8 @@ def memoized(name: str, fn: Callable, *args):
             path.parent.mkdir(exist_ok=True)
             tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
             with open(tmp, "wb") as f:
-                pickle.dump((result,), f)
+                # Compressed: sparsity patterns are mostly zeros (VLM-1 at 20 segments: 2 MB raw).
+                f.write(zlib.compress(pickle.dumps((result,)), 1))
             os.replace(tmp, path)
             entries = sorted(path.parent.glob("*.pkl"), key=lambda f: f.stat().st_mtime)
             for old in entries[:-_STORED_PROGRAMS]:

@@ -13,6 +13,7 @@ import os
 import pickle
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -224,7 +225,7 @@ def test_memoized_results_come_from_memory_then_disk_and_errors_are_raised_as_th
         f"doubled-{_cache.fingerprint('doubled', _doubled, (x,), None, values=True)[:40]}.pkl"
     )
     # Another process finds the entry on disk: a planted value proves it is read, not recomputed.
-    path.write_bytes(pickle.dumps(("from disk",)))
+    path.write_bytes(zlib.compress(pickle.dumps(("from disk",))))
     _cache._memo.clear()
     assert _cache.memoized("doubled", _doubled, x) == "from disk"
     # Array values are part of the key.
