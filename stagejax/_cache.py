@@ -302,6 +302,17 @@ def _read_executable(path: Path):
         return None
 
 
+def _store(path: Path, data: bytes) -> None:
+    """Write `data` to `path` atomically, then keep the newest `_STORED_PROGRAMS` files of its kind."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+    stored = sorted(path.parent.glob(f"*{path.suffix}"), key=lambda f: f.stat().st_mtime)
+    for old in stored[:-_STORED_PROGRAMS]:
+        old.unlink(missing_ok=True)
+
+
 def _write_executable(path: Path, compiled, exported) -> None:
     from jax.experimental import serialize_executable
 
@@ -309,14 +320,7 @@ def _write_executable(path: Path, compiled, exported) -> None:
     if targets is None or not _kernels_ready(targets):
         return
     try:
-        blob = (*serialize_executable.serialize(compiled), targets)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump(blob, f)
-        os.replace(tmp, path)
-        stored = sorted(path.parent.glob("*.exe"), key=lambda f: f.stat().st_mtime)
-        for old in stored[:-_STORED_PROGRAMS]:
-            old.unlink(missing_ok=True)
+        _store(path, pickle.dumps((*serialize_executable.serialize(compiled), targets)))
     except Exception as err:  # full disk, a backend that cannot serialise: JAX's cache still has it
         _warn_once("write-exe", f"could not store the executable {path.name} ({err}).")
 
@@ -328,13 +332,7 @@ def _write(path: Path, exported, out) -> None:
         out_tree, out_static = out
         skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
         blob = {"exported": exported.serialize(), "out": pickle.dumps((skeleton, out_static))}
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump(blob, f)
-        os.replace(tmp, path)
-        stored = sorted(path.parent.glob("*.bin"), key=lambda f: f.stat().st_mtime)
-        for old in stored[:-_STORED_PROGRAMS]:
-            old.unlink(missing_ok=True)
+        _store(path, pickle.dumps(blob))
     except Exception as err:  # full disk, unpicklable output: the program still runs, uncached
         _warn_once("write", f"could not store the program {path.name} ({err}); it is not cached.")
 
@@ -487,14 +485,8 @@ def memoized(name: str, fn: Callable, *args):
         result = fn(*args)
         try:
             path.parent.mkdir(exist_ok=True)
-            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-            with open(tmp, "wb") as f:
-                # Compressed: sparsity patterns are mostly zeros (VLM-1 at 20 segments: 2 MB raw).
-                f.write(zlib.compress(pickle.dumps((result,)), 1))
-            os.replace(tmp, path)
-            entries = sorted(path.parent.glob("*.pkl"), key=lambda f: f.stat().st_mtime)
-            for old in entries[:-_STORED_PROGRAMS]:
-                old.unlink(missing_ok=True)
+            # Compressed: sparsity patterns are mostly zeros (VLM-1 at 20 segments: 2 MB raw).
+            _store(path, zlib.compress(pickle.dumps((result,)), 1))
         except Exception as err:  # full disk, a result that does not pickle: computed every run
             _warn_once("write-memo", f"could not store {path.name} ({err}).")
     _memo[key] = result

@@ -354,4 +354,3 @@ def run() -> None:
     sys.stderr.flush()
     logging.shutdown()
     os._exit(code)
-

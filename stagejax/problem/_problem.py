@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .._cache import memoized
 from ._laws import AbstractControlLaw, GravityTurn
 from ._path import validate_path
 
@@ -232,8 +233,6 @@ class Problem(eqx.Module):
                     )
             if i not in checked:
                 continue
-            from .._cache import memoized
-
             shape = memoized("dynamics_shape", _output_shape, ph.dynamics, self.x0, m, p)
             if shape != (n,):
                 raise ValueError(
@@ -323,6 +322,14 @@ def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:
     return _group_phases(problem.phases)
 
 
+def stacked_dynamics(problem: Problem, group) -> tuple:
+    """The dynamics of a group of phases (`phase_groups`) as (stacked arrays, shared static part):
+    member j is `eqx.combine(jax.tree.map(lambda a: a[j], arrays), static)`."""
+    dyns = [problem.phases[i].dynamics for i in group]
+    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(d, eqx.is_array) for d in dyns])
+    return arrays, eqx.filter(dyns[0], eqx.is_array, inverse=True)
+
+
 def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
     """`fn(dynamics, *point)` at many points of every phase, one vmapped call per group of phases.
 
@@ -336,10 +343,7 @@ def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
     """
     out: list = [None] * len(problem.phases)
     for group in groups:
-        dyns = [problem.phases[i].dynamics for i in group]
-        arrays = [eqx.filter(dyn, eqx.is_array) for dyn in dyns]
-        static = eqx.filter(dyns[0], eqx.is_array, inverse=True)
-        stacked = jax.tree.map(lambda *a: jnp.stack(a), *arrays)
+        stacked, static = stacked_dynamics(problem, group)
         sizes = [points[0][i].shape[0] for i in group]
         which = jnp.asarray(np.repeat(np.arange(len(group)), sizes))
 

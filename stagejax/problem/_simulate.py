@@ -133,7 +133,7 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     """
     import diffrax
 
-    from ._problem import phase_groups
+    from ._problem import phase_groups, stacked_dynamics
 
     solver = diffrax.Dopri8() if solver is None else solver
     scale = problem.state_scale
@@ -143,11 +143,7 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     for g, group in enumerate(groups):
         for j, i in enumerate(group):
             group_of[i], member_of[i] = g, j
-    stacked = []
-    for group in groups:
-        dyns = [problem.phases[i].dynamics for i in group]
-        arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(d, eqx.is_array) for d in dyns])
-        stacked.append((arrays, eqx.filter(dyns[0], eqx.is_array, inverse=True)))
+    stacked = [stacked_dynamics(problem, group) for group in groups]
 
     def dynamics(i, t, x, u):
         def branch(g):

@@ -149,6 +149,7 @@ def flight_loads(problem: Problem, phases, p) -> list[dict]:
     Returns:
         Per phase, {"q_pa": (k,), "axial_g": (k,)}.
     """
+
     # One vmapped evaluation per group of phases with the same dynamics structure (VLM-1: one group).
     def loads(dyn, x):
         return {"q_pa": dyn.dynamic_pressure(x), "axial_g": dyn.axial_load_factor(x, p)}

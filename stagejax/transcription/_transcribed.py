@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .._cache import memoized
 from .._checks import clipped_law_params
 from ..nlp._gram import GramStructure
 from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess, phase_groups
@@ -300,8 +301,6 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
     Raises:
         ValueError: on a bad segment count.
     """
-    from .._cache import memoized
-
     structure = memoized("structure", _structure, problem, transcription)
     g, boundary_rows, eq_pattern, band, ineq_pattern = structure
     lower, upper = decision_bounds(problem, g.layout)
