@@ -35,6 +35,7 @@ from ._restoration import (
     tried,
 )
 from ._state import Attempts, State
+from ._while import while_running
 
 if TYPE_CHECKING:
     from ._augmented import Augmented
@@ -86,7 +87,9 @@ class Nested(AbstractLoop):
     schedule for one solve."""
 
     def run(self, solver, fn, lb, ub, state):
-        return lax.while_loop(lambda s: ~solver.terminate(s)[0], lambda s: solver.step(fn, lb, ub, s), state)
+        return while_running(
+            lambda s: ~solver.terminate(s)[0], lambda s: solver.step(fn, lb, ub, s), state, lambda s: s.cycle
+        )
 
 
 class Flat(AbstractLoop):
@@ -107,9 +110,11 @@ class Flat(AbstractLoop):
                 return ~done
             return lax.psum((~done).astype(jnp.int32), axis) > 0
 
-        lane = lax.while_loop(
-            running, lambda q: _flat_body(fn, solver, lb, ub, q), _flat_start(solver, lb, ub, state)
-        )
+        body, start = lambda q: _flat_body(fn, solver, lb, ub, q), _flat_start(solver, lb, ub, state)
+        if axis is None:
+            lane = while_running(running, body, start, lambda q: q.s.cycle)
+        else:
+            lane = lax.while_loop(running, body, start)
         return lane.s
 
 

@@ -17,6 +17,7 @@ from jaxtyping import Array
 from ._batch import branch
 from ._bounds import at_bounds, max_step, move
 from ._gram_solver import GramFactor, factorize
+from ._while import while_running
 
 if TYPE_CHECKING:
     from ._augmented import Augmented
@@ -253,4 +254,4 @@ def restore(fn: Augmented, opts: ESGRA, lb, ub, start: Restoration, max_steps, s
         it = lax.while_loop(lambda it: more_trials(s, it), trial, it)
         return iteration_end(opts, s, it, max_steps, stall_ratio, probe)
 
-    return lax.while_loop(lambda s: ~s.done, body, start)
+    return while_running(lambda s: ~s.done, body, start, lambda s: s.steps)
