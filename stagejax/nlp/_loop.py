@@ -111,6 +111,8 @@ class Flat(AbstractLoop):
             return lax.psum((~done).astype(jnp.int32), axis) > 0
 
         body, start = lambda q: _flat_body(fn, solver, lb, ub, q), _flat_start(solver, lb, ub, state)
+        # A batch's condition (a psum over the cases) already stops XLA's trip-count analysis, and a
+        # per-case counter in it would make the loop's predicate batched (`_while.py`).
         if axis is None:
             lane = while_running(running, body, start, lambda q: q.s.cycle)
         else:

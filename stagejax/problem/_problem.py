@@ -323,11 +323,17 @@ def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:
 
 
 def stacked_dynamics(problem: Problem, group) -> tuple:
-    """The dynamics of a group of phases (`phase_groups`) as (stacked arrays, shared static part):
-    member j is `eqx.combine(jax.tree.map(lambda a: a[j], arrays), static)`."""
+    """The dynamics of a group of phases (`phase_groups`) as (stacked arrays, shared static part); member
+    j of the group is `member_dynamics(stacked, j)`."""
     dyns = [problem.phases[i].dynamics for i in group]
     arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(d, eqx.is_array) for d in dyns])
     return arrays, eqx.filter(dyns[0], eqx.is_array, inverse=True)
+
+
+def member_dynamics(stacked: tuple, j):
+    """The dynamics of member j (an index, possibly traced) of a group stacked by `stacked_dynamics`."""
+    arrays, static = stacked
+    return eqx.combine(jax.tree.map(lambda a: a[j], arrays), static)
 
 
 def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
@@ -343,12 +349,12 @@ def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
     """
     out: list = [None] * len(problem.phases)
     for group in groups:
-        stacked, static = stacked_dynamics(problem, group)
+        stacked = stacked_dynamics(problem, group)
         sizes = [points[0][i].shape[0] for i in group]
         which = jnp.asarray(np.repeat(np.arange(len(group)), sizes))
 
-        def one(j, *point, stacked=stacked, static=static):
-            return fn(eqx.combine(jax.tree.map(lambda a: a[j], stacked), static), *point)
+        def one(j, *point, stacked=stacked):
+            return fn(member_dynamics(stacked, j), *point)
 
         values = jax.vmap(one)(which, *[jnp.concatenate([arg[i] for i in group]) for arg in points])
         cuts = np.cumsum(sizes)[:-1]

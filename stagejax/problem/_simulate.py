@@ -133,7 +133,7 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     """
     import diffrax
 
-    from ._problem import phase_groups, stacked_dynamics
+    from ._problem import member_dynamics, phase_groups, stacked_dynamics
 
     solver = diffrax.Dopri8() if solver is None else solver
     scale = problem.state_scale
@@ -147,8 +147,7 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
 
     def dynamics(i, t, x, u):
         def branch(g):
-            arrays, static = stacked[g]
-            return lambda j, t, x, u: eqx.combine(jax.tree.map(lambda a: a[j], arrays), static)(t, x, u, p)
+            return lambda j, t, x, u: member_dynamics(stacked[g], j)(t, x, u, p)
 
         j = jnp.asarray(member_of)[i]
         if len(groups) == 1:

@@ -71,7 +71,6 @@ class TranscribedProblem(eqx.Module):
     ineq_pattern: ColoredJacobian | None = None
 
     # -- decoding ---------------------------------------------------------------------------------
-    # -- decoding ---------------------------------------------------------------------------------
     def decode(self, z: Array) -> Decoded:
         """The decision vector in physical units."""
         return decode(self.problem, self.layout, z)
