@@ -276,9 +276,9 @@ def sweep(
         }
         (folder / "arguments.json").write_text(json.dumps(arguments, indent=1))
 
+    n = family.base().layout.size  # the decision vector's size (a generic family builds its problem)
     if not isinstance(warm_start, str):
         z_start = np.asarray(warm_start, dtype=float)
-        n = family.base().layout.size
         if z_start.shape != (n,):
             raise ValueError(f"sweep(warm_start=...) must have shape ({n},); got {z_start.shape}.")
     n_cases = cases.shape[0]
@@ -294,7 +294,7 @@ def sweep(
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         pending = None
         if todo:
-            template = np.tile(nominal_row, (batch, 1)), np.zeros((batch, family.base().layout.size))
+            template = np.tile(nominal_row, (batch, 1)), np.zeros((batch, n))
             pending = pool.submit(compile_batch, family, *template, solver, shard=shard)
         compile_s = 0.0
         nominal_record: dict[str, float] = {}
