@@ -240,9 +240,11 @@ def _read(path: Path):
 
 @functools.cache
 def _host_tag() -> str:
-    """The backend, device kind, platform version and (on the CPU) host processor an executable is for."""
+    """The backend, device kind and count, platform version and (on the CPU) host processor an executable
+    is for (an executable loaded in a process with another number of devices fails when it runs)."""
     device = jax.devices()[0]
     parts = [jax.default_backend(), device.device_kind, str(getattr(device.client, "platform_version", ""))]
+    parts.append(f"devices {jax.local_device_count()} of {jax.device_count()}")
     if jax.default_backend() == "cpu":
         try:
             lines = Path("/proc/cpuinfo").read_text().splitlines()

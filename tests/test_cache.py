@@ -157,8 +157,8 @@ def test_fresh_process_loads_every_program_with_identical_results(tmp_path):
     assert "stagejax cache" not in cold["stderr"] + warm["stderr"] + off["stderr"]
 
 
-def _child(cache: str, code: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "STAGEJAX_CACHE_DIR": cache}
+def _child(cache: str, code: str, **extra_env: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "STAGEJAX_CACHE_DIR": cache, **extra_env}
     return subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600, check=False
     )
@@ -206,6 +206,18 @@ def test_corrupt_entries_are_recompiled(tmp_path):
     assert fourth.returncode == 0, fourth.stderr
     assert fourth.stderr.count("ignoring the unreadable stored executable") == 1
     assert fourth.stdout == first.stdout
+
+
+def test_an_executable_for_one_device_is_not_run_on_two(tmp_path):
+    # A process with two (forced host) devices, as in a sharded sweep, finds the programs that a process
+    # with one device stored: it must compile its own executable, not load one made for one device.
+    cache = tmp_path / "cache"
+    one = _child(str(cache), _PROBLEM)
+    assert one.returncode == 0, one.stderr
+    two = _child(str(cache), _PROBLEM, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    assert two.returncode == 0, two.stderr[-3000:]
+    assert two.stdout == one.stdout
+    assert len(list((cache / "programs").glob("ascent_numbers-*.exe"))) == 2
 
 
 def _doubled(x):
