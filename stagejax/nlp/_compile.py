@@ -6,7 +6,10 @@ On the CPU stagejax turns them off, and uses XLA's loop emitters rather than its
 On the CPU this cuts the XLA compile time of single solves and leaves solve times and iterates
 unchanged; the vmapped batch of a sweep runs much slower with the loop emitters, so the sweep engine
 compiles with XLA's defaults (measurements: benchmarks/results/2026-12-15-single-solves.md, "XLA compiler
-options"). Other backends get XLA's defaults. The options apply to the outermost compiled function; a
+options"). Other backends get XLA's defaults. A sweep states XLA's defaults explicitly
+(`compiler_options("sweep")`), so that a process whose `XLA_FLAGS` change them still compiles sweeps as
+stagejax means to: the test suite sets the solve options as flags for every program it compiles itself
+(tests/conftest.py). The options apply to the outermost compiled function; a
 `minimize` called inside a user's own `jax.jit` (or vmap) is compiled with that jit's options.
 """
 
@@ -18,12 +21,23 @@ CPU_COMPILER_OPTIONS: dict[str, bool] = {
     "xla_llvm_disable_expensive_passes": True,
     "xla_cpu_use_fusion_emitters": False,
 }
+# XLA's own defaults of the same two options.
+CPU_SWEEP_OPTIONS: dict[str, bool] = {
+    "xla_llvm_disable_expensive_passes": False,
+    "xla_cpu_use_fusion_emitters": True,
+}
 
 
-def compiler_options() -> dict[str, bool] | None:
-    """The compiler options stagejax uses on the default backend (None: XLA's defaults)."""
+def compiler_options(kind: str = "solve") -> dict[str, bool] | None:
+    """The compiler options stagejax uses on the default backend (None: XLA's defaults).
+
+    Arguments:
+        kind: "solve" (single solves, the report programs) or "sweep" (the vmapped batches of a sweep).
+    """
+    if kind not in ("solve", "sweep"):
+        raise ValueError(f'compiler_options: kind must be "solve" or "sweep", not {kind!r}.')
     if jax.default_backend() == "cpu":
-        return dict(CPU_COMPILER_OPTIONS)
+        return dict(CPU_COMPILER_OPTIONS if kind == "solve" else CPU_SWEEP_OPTIONS)
     return None
 
 

@@ -20,7 +20,7 @@ from jax import Array, lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._cache import compile_program
-from ..nlp import ESGRA, Flat, Multipliers, minimize
+from ..nlp import ESGRA, Flat, Multipliers, compiler_options, minimize
 from ._family import AbstractFamily
 from ._sensitivity import lagrangian_gradient
 
@@ -144,7 +144,7 @@ def _compiled(name: str, fun, *args, store: bool = True):
     # Programs go through stagejax's cache (stagejax._cache): within a process a second sweep of the same
     # configuration reuses the executable, across processes the stored program is loaded. A stored
     # program is lowered for one device, so a batch sharded over several is kept in memory only.
-    program = compile_program(name, fun, *args, store=store)
+    program = compile_program(name, fun, *args, compiler_options=compiler_options("sweep"), store=store)
     return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
