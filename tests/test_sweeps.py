@@ -2,9 +2,10 @@
 finite differences, sharding over two (forced host) devices, the optax design loop against a sweep, the
 CLI parsing, and a sweep of a problem that is not VLM-1 against its analytic optimum.
 
-All solves use the VLM-1 scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
+The VLM-1 solves use scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
 4-segment Hermite-Simpson mesh, so that one compile of the single-case function and one of the batched
-function serve every test of this file (plus one compile in the sharding subprocess). On that coarse mesh
+function serve the VLM-1 tests of this file. The sharding and the generic sweep use brachistochrone
+families (small programs). On that coarse mesh
 the payload (206.07 kg nominal) is not the converged-mesh value, but every check here is
 a consistency check of the sweep machinery on the same discretised problem.
 """
@@ -296,55 +297,67 @@ def test_sensitivities_against_finite_differences(swept, family, tp):
     np.testing.assert_allclose(result.table["dpayload_dr2"][i], sens["r2"], rtol=1e-3)
 
 
+# The sharding is the engine's, whatever the family: a brachistochrone family (g varies) keeps the
+# two-device process to small programs. It solves one batch unsharded (on the first device) and sharded.
 _SHARDED = textwrap.dedent(
     """
     import sys
+    import equinox as eqx
+    import jax
     import numpy as np
-    import jax, jax.numpy as jnp
-    import stagejax
+    import stagejax as sj
     from stagejax.nlp import ESGRA
-    from stagejax.scenarios.vlm1_sweep import vlm1_family
-    from stagejax.sweeps import solve_batch
+    from stagejax.scenarios.textbook import brachistochrone as B
+    from stagejax.sweeps import FunctionFamily, solve_batch
 
     assert len(jax.devices()) == 2, jax.devices()
-    inputs = np.load(sys.argv[1])
-    family = vlm1_family("{scenario}", "collocation", {segments})
-    r = solve_batch(family, inputs["rows"], inputs["z0"], ESGRA(), shard=True)
-    devices = {{d.id for d in r.z.sharding.device_set}}
-    np.savez(sys.argv[2], z=np.asarray(r.z), payload=np.asarray(r.outputs["payload_kg"]),
-             status=np.asarray(r.status), devices=np.asarray(sorted(devices)))
+    tp0 = sj.transcribe(B.brachistochrone_problem(), sj.HermiteSimpson(segments=10))
+
+    def build(v):
+        return eqx.tree_at(lambda tp: tp.problem.phases[0].dynamics.g, tp0, v["g"])
+
+    family = FunctionFamily(build, (("g", B.G),))
+    rows = np.array([[9.0], [9.5], [10.5], [11.0]])
+    z0 = np.tile(np.asarray(tp0.guess()), (4, 1))
+    one = solve_batch(family, rows, z0, ESGRA(), shard=False)
+    two = solve_batch(family, rows, z0, ESGRA(), shard=True)
+    np.savez(sys.argv[1], devices_one=np.asarray(sorted(d.id for d in one.z.sharding.device_set)),
+             devices=np.asarray(sorted(d.id for d in two.z.sharding.device_set)),
+             **{f"{k}_{tag}": np.asarray(getattr(r, k))
+                for k in ("z", "objective", "status", "success", "cycles")
+                for tag, r in (("one", one), ("two", two))})
     """
 )
 
 
-@pytest.mark.slow
-def test_sharded_batch_equals_unsharded(swept, family, tmp_path):
-    out, result = swept
-    rows = np.stack([family.row(dict(zip(result.names, v, strict=True))) for v in result.values[:BATCH]])
-    z0 = np.tile(np.load(out / "checkpoints" / result.key / "base.npz")["z"], (BATCH, 1))
-    np.savez(tmp_path / "inputs.npz", z0=z0, rows=rows)
+def test_sharded_batch_equals_unsharded(tmp_path):
     script = tmp_path / "sharded.py"
-    script.write_text(_SHARDED.format(scenario=SCENARIO, segments=SEGMENTS))
+    script.write_text(_SHARDED)
     env = dict(
         os.environ,
-        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2",
         JAX_PLATFORMS="cpu",
     )
     done = subprocess.run(
-        [sys.executable, str(script), str(tmp_path / "inputs.npz"), str(tmp_path / "out.npz")],
+        [sys.executable, str(script), str(tmp_path / "out.npz")],
         env=env,
         capture_output=True,
         text=True,
         timeout=900,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    sharded = np.load(tmp_path / "out.npz")
-    assert sharded["devices"].tolist() == [0, 1]  # the batch really lives on both devices
-    np.testing.assert_array_equal(sharded["status"], result.status_codes[:BATCH])
+    r = np.load(tmp_path / "out.npz")
+    assert r["devices"].tolist() == [0, 1]  # the sharded batch really lives on both devices
+    assert r["devices_one"].tolist() == [0]
+    assert r["success_one"].all(), r["status_one"]
+    np.testing.assert_array_equal(r["status_two"], r["status_one"])
+    np.testing.assert_array_equal(r["cycles_two"], r["cycles_one"])
     # The partitioned program does the same per-case arithmetic; a different reduction order inside XLA
     # could change the last bits, so compare to round-off rather than bit for bit.
-    np.testing.assert_allclose(sharded["payload"], result.table["payload_kg"][:BATCH], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(sharded["z"], result.z[:BATCH], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(r["objective_two"], r["objective_one"], rtol=1e-12)
+    np.testing.assert_allclose(r["z_two"], r["z_one"], rtol=0, atol=1e-9)
+    # The cases differ (t* ~ 1/sqrt(g)), so a batch that solved one case four times would not pass.
+    assert len(set(np.round(r["objective_one"], 9))) == 4
 
 
 @pytest.mark.slow
