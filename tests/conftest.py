@@ -12,18 +12,24 @@ from pathlib import Path
 
 os.environ.setdefault("STAGEJAX_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".stagejax_cache"))
 
-# Every program the suite compiles with XLA's defaults (its own jitted functions: most ESGRA solves of
-# the tests, which stagejax would compile with its CPU options) gets stagejax's CPU options instead, as
-# flags: it halves their compile time on one core. The options change how LLVM optimises and which
-# emitter generates the loops; results agree to round-off (of the 25 Hock-Schittkowski solves most are
-# bit-identical, the others take the same iterations). stagejax's own solves pass the same options, and
-# its sweeps pass XLA's defaults explicitly (stagejax/nlp/_compile.py), so both compile as for a user.
-# The variable reaches the notebook kernels and the command-line subprocesses.
+# Compile time is most of the suite's time, so every process of the suite (the notebook kernels and the
+# command-line subprocesses inherit the variable) compiles with two changes from what a user gets:
+# - The programs the tests jit themselves (most ESGRA solves of the tests) get stagejax's CPU options,
+#   which stagejax's own solves pass anyway (stagejax/nlp/_compile.py); its sweeps pass XLA's defaults
+#   explicitly, so they keep them.
+# - LLVM runs at optimisation level 0 instead of XLA's default 3: it compiles a VLM-1 solve about 2.6
+#   times faster and runs it about 2.8 times slower (benchmarks/results/2026-12-17-suite-time.md).
+# Both change the code XLA generates, not the algorithm: results agree to round-off (the VLM-1 scenario 1
+# objective to 3e-14 with the same iterations). A test whose assertion is sensitive to round-off itself
+# compiles at XLA's default level (`DEFAULT_LEVEL`, e.g. tests/test_esgra.py, flat against nested loop).
 # (XLA reads the variable when JAX starts its backend, after these imports.)
 from stagejax.nlp._compile import CPU_COMPILER_OPTIONS  # noqa: E402
 
-_SOLVE_FLAGS = " ".join(f"--{name}={str(value).lower()}" for name, value in CPU_COMPILER_OPTIONS.items())
-os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_SOLVE_FLAGS}".strip()
+# XLA's default of DebugOptions.xla_backend_optimization_level.
+DEFAULT_LEVEL = 3
+_FLAGS = [f"--{name}={str(value).lower()}" for name, value in CPU_COMPILER_OPTIONS.items()]
+_FLAGS.append("--xla_backend_optimization_level=0")
+os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_FLAGS]).strip()
 
 import jax  # noqa: E402
 
@@ -34,3 +40,25 @@ from stagejax import _cache  # noqa: E402
 # The suite's own processes use both layers, as the notebook kernels and the command-line subprocesses
 # do: a program met before in any of them (the same XLA program under another key, too) is loaded.
 _cache.enable_cache()
+
+
+# The files that take longest, slowest first (benchmarks/results/2026-12-17-suite-time.md). With
+# `--dist loadfile` the workers take whole files in collection order (pyproject.toml turns off
+# pytest-xdist's reordering by test count), so the long files start first and the short ones fill the ends.
+_SLOW_FILES = (
+    "test_sweeps.py",
+    "test_notebooks.py",
+    "test_esgra.py",
+    "test_path.py",
+    "test_adjoint.py",
+    "test_textbook.py",
+    "test_differentiate.py",
+    "test_transcription.py",
+    "test_limits.py",
+    "test_cache.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: k for k, name in enumerate(_SLOW_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
