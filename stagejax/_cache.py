@@ -65,7 +65,7 @@ __all__ = [
 
 ENV = "STAGEJAX_CACHE_DIR"
 # STAGEJAX_XLA_CACHE=off keeps the stored programs but leaves JAX's executable cache and the stored
-# executables off in this process (the test suite's own process does so; see tests/conftest.py).
+# executables off in this process.
 XLA_ENV = "STAGEJAX_XLA_CACHE"
 # Programs kept in memory per process (each holds a loaded XLA executable).
 _MEMORY_SIZE = 8

@@ -403,6 +403,20 @@ def test_minimize_inside_jit_on_constants_compiles():
     assert compiler_options() is None or compiler_options()["xla_llvm_disable_expensive_passes"]
 
 
+def test_compiler_options_name_xla_defaults_for_sweeps_and_refuse_an_unknown_kind():
+    # A sweep states XLA's defaults, so that XLA_FLAGS (the suite sets the solve options there) cannot
+    # change how a sweep compiles.
+    if jax.default_backend() == "cpu":
+        assert compiler_options("sweep") == {
+            "xla_llvm_disable_expensive_passes": False,
+            "xla_cpu_use_fusion_emitters": True,
+        }
+        assert compiler_options("solve") == compiler_options()
+        assert compiler_options("sweep").keys() == compiler_options("solve").keys()
+    with pytest.raises(ValueError, match='kind must be "solve" or "sweep"'):
+        compiler_options("batch")
+
+
 def test_throw_inside_jit_raises_with_the_status_message():
     nlp, x0 = INFEASIBLE["x^2 + 1 = 0"]
     solve = jax.jit(lambda x0: minimize(nlp, x0, SOLVER, throw=True).objective)
