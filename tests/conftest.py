@@ -29,6 +29,9 @@ from stagejax.nlp._compile import CPU_COMPILER_OPTIONS  # noqa: E402
 DEFAULT_LEVEL = 3
 _FLAGS = [f"--{name}={str(value).lower()}" for name, value in CPU_COMPILER_OPTIONS.items()]
 _FLAGS.append("--xla_backend_optimization_level=0")
+# Single-threaded Eigen kernels, as notebooks/02_technology_sweeps.ipynb sets where XLA_FLAGS is unset (its
+# multi-threaded pool can wedge on a large vmapped solve); one thread per worker also suits one core each.
+_FLAGS.append("--xla_cpu_multi_thread_eigen=false")
 os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_FLAGS]).strip()
 
 import jax  # noqa: E402

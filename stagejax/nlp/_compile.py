@@ -5,12 +5,13 @@ generation, and LLVM's expensive optimisation passes buy nothing on operations o
 On the CPU stagejax turns them off, and uses XLA's loop emitters rather than its newer fusion emitters.
 On the CPU this cuts the XLA compile time of single solves and leaves solve times and iterates
 unchanged; the vmapped batch of a sweep runs much slower with the loop emitters, so the sweep engine
-compiles with XLA's defaults (measurements: benchmarks/results/2026-12-15-single-solves.md, "XLA compiler
-options"). Other backends get XLA's defaults. A sweep states XLA's defaults explicitly
-(`compiler_options("sweep")`), so that a process whose `XLA_FLAGS` change them still compiles sweeps as
-stagejax means to: the test suite sets the solve options as flags for every program it compiles itself
-(tests/conftest.py). The options apply to the outermost compiled function; a
-`minimize` called inside a user's own `jax.jit` (or vmap) is compiled with that jit's options.
+compiles its batches with XLA's defaults (measurements: benchmarks/results/2026-12-15-single-solves.md,
+"XLA compiler options"), and its single case (a solve) with the solve options. Other backends get XLA's
+defaults. A batch states XLA's defaults explicitly (`compiler_options("sweep")`), so that a process whose
+`XLA_FLAGS` change them still compiles it as stagejax means to: the test suite sets the solve options as
+flags for every program it compiles itself (tests/conftest.py). The options apply to the outermost
+compiled function; a `minimize` called inside a user's own `jax.jit` (or vmap) is compiled with that jit's
+options.
 """
 
 from __future__ import annotations

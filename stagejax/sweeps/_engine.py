@@ -140,11 +140,12 @@ def _place(rows, z0, shard: bool):
     return jnp.asarray(rows, dtype=float), jnp.asarray(z0, dtype=float)
 
 
-def _compiled(name: str, fun, *args, store: bool = True):
+def _compiled(name: str, fun, *args, kind: str, store: bool = True):
     # Programs go through stagejax's cache (stagejax._cache): within a process a second sweep of the same
     # configuration reuses the executable, across processes the stored program is loaded. A stored
-    # program is lowered for one device, so a batch sharded over several is kept in memory only.
-    program = compile_program(name, fun, *args, compiler_options=compiler_options("sweep"), store=store)
+    # program is lowered for one device, so a batch sharded over several is kept in memory only. One
+    # case compiles like a single solve, a vmapped batch with XLA's defaults (stagejax/nlp/_compile.py).
+    program = compile_program(name, fun, *args, compiler_options=compiler_options(kind), store=store)
     return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
@@ -161,7 +162,7 @@ def compile_case(family: AbstractFamily, row, z0, solver: ESGRA):
         (run, compile_s): `run(row, z0)` solves the case at `row` from `z0` (a CaseResult).
     """
     row, z0 = jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float)
-    program, seconds = _compiled("sweep_case", _case, family, row, z0, solver)
+    program, seconds = _compiled("sweep_case", _case, family, row, z0, solver, kind="solve")
 
     def run(row, z0):
         return program(family, jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float), solver)
@@ -184,7 +185,9 @@ def compile_batch(family: AbstractFamily, rows, z0, solver: ESGRA, shard: bool =
     """
     rows, z0 = _place(rows, z0, shard)
     sharded = shard and len(jax.devices()) > 1
-    program, seconds = _compiled("sweep_batch", _batch, family, rows, z0, solver, store=not sharded)
+    program, seconds = _compiled(
+        "sweep_batch", _batch, family, rows, z0, solver, kind="sweep", store=not sharded
+    )
 
     def run(rows, z0):
         rows, z0 = _place(rows, z0, shard)
