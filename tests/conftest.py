@@ -1,4 +1,4 @@
-"""Test configuration: every test runs in float64, and compiled programs go through stagejax's cache.
+"""Test configuration: float64, stagejax's cache, faster compiles, the slowest files first.
 
 The suite compiles the same VLM-1 programs in several files and in the notebooks (each a separate
 process). stagejax's cache (stagejax/_cache.py: stored programs plus JAX's persistent compilation cache)
@@ -15,13 +15,13 @@ os.environ.setdefault("STAGEJAX_CACHE_DIR", str(Path(__file__).resolve().parents
 # Compile time is most of the suite's time, so every process of the suite (the notebook kernels and the
 # command-line subprocesses inherit the variable) compiles with two changes from what a user gets:
 # - The programs the tests jit themselves (most ESGRA solves of the tests) get stagejax's CPU options,
-#   which stagejax's own solves pass anyway (stagejax/nlp/_compile.py); its sweeps pass XLA's defaults
-#   explicitly, so they keep them.
-# - LLVM runs at optimisation level 0 instead of XLA's default 3: it compiles a VLM-1 solve about 2.6
-#   times faster and runs it about 2.8 times slower (benchmarks/results/2026-12-17-suite-time.md).
-# Both change the code XLA generates, not the algorithm: results agree to round-off (the VLM-1 scenario 1
-# objective to 3e-14 with the same iterations). A test whose assertion is sensitive to round-off itself
-# compiles at XLA's default level (`DEFAULT_LEVEL`, e.g. tests/test_esgra.py, flat against nested loop).
+#   which stagejax's own solves pass anyway (stagejax/nlp/_compile.py); sweep batches pass XLA's
+#   defaults explicitly, so they keep them.
+# - LLVM runs at optimisation level 0 instead of XLA's default 3: a solve compiles several times faster
+#   and runs slower (benchmarks/results/2026-12-17-suite-time.md).
+# Both change the code XLA generates, not the algorithm: results agree to round-off. A test whose
+# assertion is sensitive to round-off itself compiles at XLA's default level (`DEFAULT_LEVEL`; in
+# tests/test_esgra.py, flat against nested loop).
 # (XLA reads the variable when JAX starts its backend, after these imports.)
 from stagejax.nlp._compile import CPU_COMPILER_OPTIONS  # noqa: E402
 
