@@ -4,10 +4,9 @@ CLI parsing, and a sweep of a problem that is not VLM-1 against its analytic opt
 
 The VLM-1 solves use scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
 4-segment Hermite-Simpson mesh, so that one compile of the single-case function and one of the batched
-function serve the VLM-1 tests of this file. The sharding and the generic sweep use brachistochrone
-families (small programs). On that coarse mesh
-the payload (206.07 kg nominal) is not the converged-mesh value, but every check here is
-a consistency check of the sweep machinery on the same discretised problem.
+function serve the VLM-1 tests of this file. On that coarse mesh the payload (206.07 kg nominal) is not
+the converged-mesh value, but every check here is a consistency check of the sweep machinery on the same
+discretised problem. The sharding and the generic sweep use brachistochrone families (small programs).
 """
 
 from __future__ import annotations
