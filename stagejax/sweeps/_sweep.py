@@ -184,11 +184,11 @@ def _progress(done: int, total: int, started: float, computed: int, stream=None)
     print(f"\rsweep: {done}/{total} cases, {rate_text}, ETA {eta_text}   ", end=end, file=stream, flush=True)
 
 
-def _base_solve(family, solver, folder, write):
+def _base_solve(family, base, solver, folder, write):
     stored = _load(folder / "base.npz") if folder is not None else None
     seconds = 0.0
     if stored is None:
-        guess = family.base().guess()
+        guess = base.guess()
         nominal_row = family.row()
         run, seconds = compile_case(family, nominal_row, guess, solver)
         stored = {k: v for k, v in _flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
@@ -276,7 +276,9 @@ def sweep(
         }
         (folder / "arguments.json").write_text(json.dumps(arguments, indent=1))
 
-    n = family.base().layout.size  # the decision vector's size (a generic family builds its problem)
+    # Built once: a generic family's base() calls its builder.
+    base = family.base()
+    n = base.layout.size
     if not isinstance(warm_start, str):
         z_start = np.asarray(warm_start, dtype=float)
         if z_start.shape != (n,):
@@ -299,9 +301,9 @@ def sweep(
         compile_s = 0.0
         nominal_record: dict[str, float] = {}
         if isinstance(warm_start, str) and warm_start == "nominal":
-            z_start, nominal_record, compile_s = _base_solve(family, solver, folder, write)
+            z_start, nominal_record, compile_s = _base_solve(family, base, solver, folder, write)
         elif isinstance(warm_start, str):
-            z_start = np.asarray(family.base().guess())
+            z_start = np.asarray(base.guess())
 
         done = n_cases - sum(min(batch, n_cases - b * batch) for b in todo)
         done_before = done
