@@ -48,10 +48,13 @@ _cache.enable_cache()
 # The files that take longest, slowest first (benchmarks/results/2026-12-17-suite-time.md). With
 # `--dist loadfile` the workers take whole files in collection order (pyproject.toml turns off
 # pytest-xdist's reordering by test count), so the long files start first and the short ones fill the ends.
+# pytest-xdist hands each of the n workers two files to begin with, worker k files k and n + k: on two
+# workers the first runs test_sweeps.py and then test_notebooks.py, whose notebook 02 loads the sweep
+# programs that test_sweeps.py compiled (with another number of workers it may compile them itself).
 _SLOW_FILES = (
     "test_sweeps.py",
-    "test_notebooks.py",
     "test_esgra.py",
+    "test_notebooks.py",
     "test_path.py",
     "test_adjoint.py",
     "test_textbook.py",

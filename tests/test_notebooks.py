@@ -3,10 +3,11 @@
 The notebooks are thin (they call the library), so what this checks is that the documented workflows run
 as written: each notebook is executed with nbclient in a fresh kernel (the "python3" kernel of the test
 environment), from the notebooks/ folder as working directory, with the environment variables that make
-it small: 5 segments per phase, only the nominal case and scenario 1 in notebook 01, 2 x 2 sweep grids in
-notebook 02. The executed copy and every figure go to the test's temporary folder, never into the
-repository. The JAX compilation cache of conftest.py reaches the kernels through the environment, so a
-second run loads the compiled solves instead of recompiling them.
+it small: 5 segments per phase, only the nominal case and scenario 1 in notebook 01, one 2 x 2 sweep (of
+scenario 2, 5 segments, one batch of 4: the programs that tests/test_sweeps.py compiles) in notebook 02.
+The executed copy and every figure go to the test's temporary folder, never into the repository. The
+suite's cache (tests/conftest.py) reaches the kernels through the environment, so a kernel loads the
+programs that another process of the suite compiled before.
 """
 
 from pathlib import Path
@@ -21,9 +22,15 @@ NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 # Generous: a cold cell compiles one or two full VLM-1 solves, slow on a small shared CPU; the limit is
 # there to stop a hung kernel, not to time the notebooks.
 CELL_TIMEOUT_S = 900
-# 5 segments: the same mesh as tests/test_cli.py and tests/test_vlm1.py, so that the notebook kernels and
-# those tests share compiled solves through the persistent compilation cache.
-SMALL = {"STAGEJAX_NB_SEGMENTS": "5", "STAGEJAX_NB_QUICK": "1", "STAGEJAX_NB_GRID": "2"}
+# 5 segments: the same mesh as tests/test_cli.py, tests/test_vlm1.py and tests/test_sweeps.py, so that the
+# notebook kernels and those tests share compiled programs through the suite's cache (tests/conftest.py
+# runs test_sweeps.py first, on the worker that then runs this file).
+SMALL = {
+    "STAGEJAX_NB_SEGMENTS": "5",
+    "STAGEJAX_NB_QUICK": "1",
+    "STAGEJAX_NB_GRID": "2",
+    "STAGEJAX_NB_SWEEPS": "2",
+}
 
 
 def test_notebooks_exist():

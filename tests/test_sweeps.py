@@ -3,10 +3,13 @@ finite differences, sharding over two (forced host) devices, the optax design lo
 CLI parsing, and a sweep of a problem that is not VLM-1 against its analytic optimum.
 
 The VLM-1 solves use scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
-4-segment Hermite-Simpson mesh, so that one compile of the single-case function and one of the batched
-function serve the VLM-1 tests of this file. On that coarse mesh the payload (206.07 kg nominal) is not
-the converged-mesh value, but every check here is a consistency check of the sweep machinery on the same
-discretised problem. The sharding and the generic sweep use brachistochrone families (small programs).
+5-segment Hermite-Simpson mesh in batches of 4, so that one compile of the single-case function and one of
+the batched function serve the VLM-1 tests of this file, and the scenario-2 sweep of
+notebooks/02_technology_sweeps.ipynb as tests/test_notebooks.py runs it (the same programs, loaded from the
+suite's cache; tests/conftest.py runs this file before that one on the same worker). On that coarse mesh
+the payload (206.34 kg nominal) is not the converged-mesh value, but every check here is a consistency
+check of the sweep machinery on the same discretised problem. The sharding and the generic sweep use
+brachistochrone families (small programs).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ from stagejax.sweeps import compile_case, full_factorial
 from stagejax.sweeps._sweep import sweep_key
 
 SCENARIO = "2"
-SEGMENTS = 4
+SEGMENTS = 5
 BATCH = 4
 # 3 x 2 = 6 cases in two batches of 4 (the second one padded): the nominal point (r2 = 0.136,
 # ms02 = 383 kg) is on the grid.
@@ -179,7 +182,7 @@ def test_sweep_table(swept):
     assert npz["payload_kg"].shape == (n,) and npz["z"].shape[0] == n
     assert all(p.exists() for p in result.files) and any(p.suffix == ".png" for p in result.files)
     # On this grid every case converges from the nominal optimum; the re-simulated orbit errors are finite
-    # (large on 4 segments: they measure the mesh, not the sweep).
+    # (large on 5 segments: they measure the mesh, not the sweep).
     assert result.converged.all(), result.table["status"]
     for col in ("altitude_err_m", "speed_err_m_s", "inclination_err_deg"):
         assert np.all(np.isfinite(result.table[col]))
@@ -268,10 +271,10 @@ def test_sensitivities_against_finite_differences(swept, family, tp):
     row0 = family.row()
     index = [family.names().index(n) for n in names]
     assert np.allclose(row0[index], [nominal_value(base, n) for n in names])
-    # The re-solves stop at eps_q = 1e-8 (the single VLM-1 runs' tolerance; payload to ~1e-6 kg): the
-    # r2 + 0.002 case at 4 segments sits where the Jacobian jumps (a kink of the piecewise model: Q
-    # alternates between 5e-9 and 1.5e-7 at points 1e-12 apart in f) and cannot reach the sweep's 1e-10.
-    run, _ = compile_case(family, row0, z0, ESGRA(eps_q=1e-8))
+    # The re-solves use the sweep's own solver (Q <= 1e-10), so they run the single-case program that the
+    # sweep compiled. (On 4 segments the r2 + 0.002 case sits where the Jacobian jumps, a kink of the
+    # piecewise model, and cannot reach 1e-10; on this mesh every re-solve below converges.)
+    run, _ = compile_case(family, row0, z0, ESGRA())
     nominal = run(row0, z0)
     steps = {"ms01": 20.0, "ms02": 20.0, "r1": 0.002, "r2": 0.002}
 
