@@ -13,13 +13,14 @@ from pathlib import Path
 os.environ.setdefault("STAGEJAX_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".stagejax_cache"))
 
 # Compile time is most of the suite's time, so every process of the suite (the notebook kernels and the
-# command-line subprocesses inherit the variable) compiles with two changes from what a user gets:
+# command-line subprocesses inherit the variable) compiles with these changes from what a user gets:
 # - The programs the tests jit themselves (most ESGRA solves of the tests) get stagejax's CPU options,
 #   which stagejax's own solves pass anyway (stagejax/nlp/_compile.py); sweep batches pass XLA's
 #   defaults explicitly, so they keep them.
 # - LLVM runs at optimisation level 0 instead of XLA's default 3: a solve compiles several times faster
 #   and runs slower (benchmarks/results/2026-12-17-suite-time.md).
-# Both change the code XLA generates, not the algorithm: results agree to round-off. A test whose
+# - Code generation in one part (below).
+# They change the code XLA generates, not the algorithm: results agree to round-off. A test whose
 # assertion is sensitive to round-off itself compiles at XLA's default level (`DEFAULT_LEVEL`; in
 # tests/test_esgra.py, flat against nested loop).
 # (XLA reads the variable when JAX starts its backend, after these imports.)
@@ -29,6 +30,9 @@ from stagejax.nlp._compile import CPU_COMPILER_OPTIONS  # noqa: E402
 DEFAULT_LEVEL = 3
 _FLAGS = [f"--{name}={str(value).lower()}" for name, value in CPU_COMPILER_OPTIONS.items()]
 _FLAGS.append("--xla_backend_optimization_level=0")
+# One LLVM module per program: XLA splits a program's code generation into parallel parts by default, which
+# on the suite's busy cores (a worker per core) only adds work.
+_FLAGS.append("--xla_cpu_parallel_codegen_split_count=1")
 # Single-threaded Eigen kernels, as notebooks/02_technology_sweeps.ipynb sets where XLA_FLAGS is unset (its
 # multi-threaded pool can wedge on a large vmapped solve); one thread per worker also suits one core each.
 _FLAGS.append("--xla_cpu_multi_thread_eigen=false")

@@ -46,9 +46,6 @@ def _outputs(tp, base, r2, z0):
     return jnp.concatenate([jnp.stack([payload, p["k2"]]), opt.z]), opt.result
 
 
-_solve = eqx.filter_jit(_outputs)
-
-
 @eqx.filter_jit
 def _derivatives(tp, base, r2, z0):
     # One solve for all three: jax.linearize gives the optimum and the forward-mode (JVP) map of the
@@ -78,6 +75,20 @@ def derivatives(case):
     return values, sol, forward, grad
 
 
+@pytest.fixture(scope="module")
+def resolves(case, derivatives):
+    """(payload, k2, z) and the solution at r2 + H and r2 - H, warm-started at the optimum. They are solved
+    by the program of `derivatives`, whose primal part is the same solve (its derivatives are not used)."""
+    tp, base, _ = case
+    _, sol, _, _ = derivatives
+    r2 = base.r[1]
+    out = []
+    for value in (r2 + H, r2 - H):
+        values, solution, _, _ = _derivatives(tp, base, value, sol.x)
+        out.append((values, solution))
+    return out
+
+
 @pytest.mark.slow
 def test_grad_equals_forward_mode(derivatives):
     _, _, forward, grad = derivatives
@@ -103,12 +114,9 @@ def test_payload_gradient_matches_envelope_theorem(case, derivatives):
 
 
 @pytest.mark.slow
-def test_payload_against_finite_differences(case, derivatives):
-    tp, base, _ = case
+def test_payload_against_finite_differences(derivatives, resolves):
     values, sol, forward, grad = derivatives
-    r2 = base.r[1]
-    plus, sp = _solve(tp, base, r2 + H, sol.x)
-    minus, sm = _solve(tp, base, r2 - H, sol.x)
+    (plus, sp), (minus, sm) = resolves
     assert bool(sp.success) and bool(sm.success)
     fd = (plus[0] - minus[0]) / (2 * H)
     # The payload is the objective: first-order insensitive to the re-solves' error in z, so their noise
@@ -118,12 +126,9 @@ def test_payload_against_finite_differences(case, derivatives):
 
 
 @pytest.mark.slow
-def test_k2_against_finite_differences(case, derivatives):
-    tp, base, _ = case
+def test_k2_against_finite_differences(derivatives, resolves):
     values, sol, forward, _ = derivatives
-    r2 = base.r[1]
-    plus, _ = _solve(tp, base, r2 + H, sol.x)
-    minus, _ = _solve(tp, base, r2 - H, sol.x)
+    (plus, _), (minus, _) = resolves
     fd = (plus[1] - minus[1]) / (2 * H)
     # k2 is a direction along which the payload is nearly flat, so the re-solves fix it only to ~3e-6
     # (|grad L| ~ 1e-7 over a small reduced curvature), and the central differences' relative error is
