@@ -1,20 +1,25 @@
-"""Sweep throughput: cases per second of the vmapped batch solve against a loop of single jitted solves.
+"""Sweep throughput: cases per second of the vmapped batch solve, of a loop of single jitted solves, and
+of the same single solves on a pool of threads (the sweep's "threads" runner).
 
     .venv/bin/python benchmarks/sweep_throughput.py [--sizes 1,8,32,128] [--segments 4] [--scenario 2]
+        [--workers N]
 
 For each batch size B the same B cases (a random spread of r2 and ms02 around the nominal, all warm-started
-from the nominal optimum) are solved by the vmapped, jitted batch function and by a loop of the jitted
-single-case function; both are compiled ahead of time (compile times reported separately), run once untimed
-(the first call of an executable pays one-off costs), then timed `--repeats` times each, alternating, with
-`block_until_ready`; the medians are reported. `--batch-factorisation dense` / `--loop-factorisation dense`
-solve the batch / the single cases with ESGRA(gram=DenseGram()) (dense Cholesky of A A^T). The batch runs
-ESGRA's flat loop (ESGRA(loop=Flat(...))) as long as its slowest case, so the ratio reflects both the
-vectorisation gain and that imbalance; the cycle spread is printed too.
+from the nominal optimum) are solved by the vmapped, jitted batch function, by a loop of the jitted
+single-case function, and by that function on `--workers` threads (default: the cores of this process;
+each thread takes the next case when its last one is done); the programs are compiled ahead of time
+(compile times reported separately), run once untimed (the first call of an executable pays one-off
+costs), then timed `--repeats` times each, in turn, with `block_until_ready`; the medians are reported.
+`--batch-factorisation dense` / `--loop-factorisation dense` solve the batch / the single cases with
+ESGRA(gram=DenseGram()) (dense Cholesky of A A^T). The batch runs ESGRA's flat loop (ESGRA(loop=Flat(...)))
+as long as its slowest case, so its ratio reflects both the vectorisation gain and that imbalance; the
+cycle spread is printed too.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import time
 
 import jax
@@ -25,6 +30,7 @@ import stagejax  # noqa: F401  (float64)
 from stagejax.nlp import ESGRA, DenseGram, StructuredGram
 from stagejax.scenarios import vlm1_family
 from stagejax.sweeps import compile_batch, compile_case
+from stagejax.sweeps._sweep import default_workers
 
 
 def main(argv=None):
@@ -34,6 +40,7 @@ def main(argv=None):
     parser.add_argument("--scenario", default="2")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3, help="timed runs of each (medians reported)")
+    parser.add_argument("--workers", type=int, default=None, help="threads (default: this process's cores)")
     choices = ("structured", "dense")
     parser.add_argument(
         "--batch-factorisation",
@@ -57,48 +64,62 @@ def main(argv=None):
     guess = family.base().guess()
     print(f"transcribe + guess: {time.perf_counter() - t:.1f} s")
     names = ("r2", "ms02")
-    nominal_row = np.array([family.nominal()[n] for n in names])
-    run_case, compile_single = compile_case(family, names, nominal_row, guess, solver)
+    row0 = family.row()
+    columns = [family.names().index(n) for n in names]
+    run_case, compile_single = compile_case(family, row0, guess, solver)
     print(f"compile, single case: {compile_single:.1f} s")
-    nominal = run_case(nominal_row, guess)
+    nominal = run_case(row0, guess)
     jax.block_until_ready(nominal.z)
     z_start = nominal.z
+    workers = default_workers() if args.workers is None else args.workers
 
     rng = np.random.default_rng(args.seed)
     rows = []
     print(
-        f"{'B':>5} {'compile_s':>10} {'vmap_s':>8} {'loop_s':>8} {'vmap/s':>8} {'loop/s':>8} {'ratio':>6} "
-        "cycles"
+        f"{'B':>5} {'compile_s':>10} {'vmap_s':>8} {'loop_s':>8} {'thread_s':>8} {'vmap/s':>8} {'loop/s':>8} "
+        f"{'thread/s':>8} {'vmap:loop':>9} {'thread:loop':>11} cycles  (threads: {workers})"
     )
     for size in sizes:
-        cases = np.column_stack([rng.uniform(0.126, 0.146, size), rng.uniform(343.0, 423.0, size)])
+        cases = np.tile(row0, (size, 1))
+        cases[:, columns] = np.column_stack(
+            [rng.uniform(0.126, 0.146, size), rng.uniform(343.0, 423.0, size)]
+        )
         values = jnp.asarray(cases)
         z0 = jnp.tile(z_start, (size, 1))
-        run_batch, compile_s = compile_batch(family, names, values, z0, batch_solver)
+        run_batch, compile_s = compile_batch(family, values, z0, batch_solver)
+
+        def one(c):
+            jax.block_until_ready(run_case(c, z_start).z)
+
+        def run_vmap(run_batch=run_batch, values=values, z0=z0):
+            jax.block_until_ready(run_batch(values, z0).z)
 
         def run_loop(cases=cases):
             for c in cases:
-                jax.block_until_ready(run_case(c, z_start).z)
+                one(c)
+
+        def run_threads(cases=cases):
+            with concurrent.futures.ThreadPoolExecutor(min(workers, len(cases))) as pool:
+                list(pool.map(one, cases))
 
         batched = run_batch(values, z0)
         jax.block_until_ready(batched.z)
-        vmap_times, loop_times = [], []
+        times = {"vmap": [], "loop": [], "threads": []}
         for _ in range(args.repeats):
-            t = time.perf_counter()
-            jax.block_until_ready(run_batch(values, z0).z)
-            vmap_times.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            run_loop()
-            loop_times.append(time.perf_counter() - t)
-        vmap_s, loop_s = float(np.median(vmap_times)), float(np.median(loop_times))
+            for name, fn in (("vmap", run_vmap), ("loop", run_loop), ("threads", run_threads)):
+                t = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t)
+        vmap_s, loop_s, thread_s = (float(np.median(times[k])) for k in ("vmap", "loop", "threads"))
         cycles = np.asarray(batched.cycles)
-        rows.append((size, compile_s, vmap_s, loop_s))
+        rows.append((size, compile_s, vmap_s, loop_s, thread_s))
+        rates = " ".join(f"{size / x:>8.2f}" for x in (vmap_s, loop_s, thread_s))
         print(
-            f"{size:>5} {compile_s:>10.1f} {vmap_s:>8.2f} {loop_s:>8.2f} {size / vmap_s:>8.2f} "
-            f"{size / loop_s:>8.2f} {loop_s / vmap_s:>6.2f} {cycles.min()}-{cycles.max()}",
+            f"{size:>5} {compile_s:>10.1f} {vmap_s:>8.2f} {loop_s:>8.2f} {thread_s:>8.2f} {rates} "
+            f"{loop_s / vmap_s:>9.2f} {loop_s / thread_s:>11.2f} {cycles.min()}-{cycles.max()}",
             flush=True,
         )
-    print("ratio = (vmapped cases/s) / (loop cases/s); compile times are not in the rates.")
+    print("vmap:loop, thread:loop = cases/s over the loop's cases/s; compile times are not in the rates.")
     return rows
 
 

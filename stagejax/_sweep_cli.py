@@ -86,7 +86,15 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
         default=SWEEP_SEGMENTS,
         help=f"segments per phase ({SWEEP_SEGMENTS})",
     )
-    p.add_argument("--batch", type=_positive, default=32, help="cases per vmapped solve (default 32)")
+    p.add_argument("--batch", type=_positive, default=32, help="cases per batch (checkpoint) (default 32)")
+    p.add_argument(
+        "--runner",
+        choices=("auto", "vmap", "threads"),
+        default="auto",
+        help="vmap: one vmapped solve per batch; threads: single solves on a thread per core; auto "
+        "(default): threads on a CPU with one JAX device, else vmap",
+    )
+    p.add_argument("--workers", type=_positive, default=None, help="threads of the threads runner (cores)")
     p.add_argument("--out", type=Path, default=Path("results/sweep"), help="output folder (results/sweep)")
     p.add_argument("--warm-start", choices=("nominal", "guess"), default="nominal")
     p.add_argument("--no-figures", action="store_true", help="write the CSV and NPZ only")
@@ -118,7 +126,8 @@ def run_sweep_command(args) -> int:
     print(
         f"sweeping VLM-1 scenario {args.scenario} / {args.transcription}, {args.segments} segments per "
         f"phase: "
-        f"{n_cases} cases over {', '.join(grid)} in batches of {min(args.batch, n_cases)} ...",
+        f"{n_cases} cases over {', '.join(grid)} in batches of {min(args.batch, n_cases)} "
+        f"(runner {args.runner}) ...",
         flush=True,
     )
     try:
@@ -132,6 +141,8 @@ def run_sweep_command(args) -> int:
             warm_start=args.warm_start,
             data=data,
             figures=not args.no_figures,
+            runner=args.runner,
+            workers=args.workers,
             max_q=args.max_q,
             max_axial_g=args.max_axial_g,
         )
@@ -140,12 +151,14 @@ def run_sweep_command(args) -> int:
         return 2
     converged = np.asarray(result.converged, dtype=bool)
     payload = np.asarray(result.table["payload_kg"], dtype=float)
+    per_minute = 60.0 * result.cases_solved / result.solve_s if result.solve_s > 0 else 0.0
+    rate = f", {per_minute:.0f} cases per minute" if per_minute else ""
     print(
         f"{converged.sum()}/{converged.size} cases converged; payload {np.nanmin(payload):.2f} .. "
         f"{np.nanmax(payload):.2f} kg (nominal {result.nominal.get('payload_kg', float('nan')):.2f} kg); "
         f"{len(result.computed_batches)} batches computed, compile {result.compile_s:.1f} s (summed over "
         f"programs compiled side by side), "
-        f"solve {result.solve_s:.1f} s"
+        f"solve {result.solve_s:.1f} s{rate}"
     )
     for path in result.files:
         print(f"wrote {path}")

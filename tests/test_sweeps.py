@@ -61,7 +61,11 @@ DESIGN_STEPS = 12
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    result = sweep_vlm1(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False)
+    # The vmapped runner: the one whose batch program these tests check (the default on this CPU is the
+    # threads runner, test_threads_runner_gives_the_vmapped_table).
+    result = sweep_vlm1(
+        SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False, runner="vmap"
+    )
     return out, result
 
 
@@ -139,6 +143,11 @@ def test_bad_arguments():
         sweep_vlm1(SCENARIO, {}, segments=SEGMENTS)
     with pytest.raises(ValueError, match="warm_start"):
         sweep_vlm1(SCENARIO, {"r2": [0.13]}, segments=SEGMENTS, warm_start="neighbour")
+    with pytest.raises(ValueError, match="runner='processes'"):
+        sweep_vlm1(SCENARIO, {"r2": [0.13]}, segments=SEGMENTS, runner="processes")
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="workers"):
+            sweep_vlm1(SCENARIO, {"r2": [0.13]}, segments=SEGMENTS, workers=bad)
     # A builder function needs its nominal values; the names of the grid must be among them.
     with pytest.raises(ValueError, match="nominal"):
         sj.sweep(lambda v: None, {"g": [9.0]})
@@ -214,7 +223,9 @@ def test_resume_recomputes_nothing(swept, family):
     log = out / "checkpoints" / result.key / "computed.log"
     before = log.read_text().split()
     assert sorted(before) == ["0", "1"]
-    again = sweep_vlm1(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False, figures=False)
+    again = sweep_vlm1(
+        SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=out, progress=False, figures=False, runner="vmap"
+    )
     assert again.key == result.key
     assert again.computed_batches == ()
     assert log.read_text().split() == before  # no batch solved, by the log of computed batch ids
@@ -241,7 +252,14 @@ def test_interrupted_sweep_resumes_missing_batch(swept, tmp_path):
         (folder / name).write_bytes((source / name).read_bytes())  # batch 1 "lost" in the interruption
     (folder / "batch_00001.npz.123.tmp").write_bytes(b"half-written")
     again = sweep_vlm1(
-        SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=tmp_path, progress=False, figures=False
+        SCENARIO,
+        GRID,
+        segments=SEGMENTS,
+        batch=BATCH,
+        out=tmp_path,
+        progress=False,
+        figures=False,
+        runner="vmap",
     )
     assert again.computed_batches == (1,)
     assert (folder / "computed.log").read_text().split() == ["1"]
@@ -260,6 +278,36 @@ def test_batch_equals_loop_of_single_solves(swept, family):
         # Same arithmetic, batched or not: agreement to round-off, well inside the solver tolerance.
         assert abs(float(r.outputs["payload_kg"]) - result.table["payload_kg"][i]) < 1e-6
         np.testing.assert_allclose(np.asarray(r.z), result.z[i], rtol=0, atol=1e-8)
+
+
+@pytest.mark.slow
+def test_threads_runner_gives_the_vmapped_table(swept, tmp_path):
+    # The single-case program (the nominal solve's) on two threads, each taking the next case when its
+    # last is done: the same cases as the vmapped batch, to round-off (flat and nested loops, batched and
+    # single arithmetic), and the same cycles.
+    _, result = swept
+    threads = sweep_vlm1(
+        SCENARIO,
+        GRID,
+        segments=SEGMENTS,
+        batch=BATCH,
+        out=tmp_path,
+        progress=False,
+        figures=False,
+        runner="threads",
+        workers=2,
+    )
+    assert threads.runner == "threads" and result.runner == "vmap"
+    assert threads.key != result.key  # the runners' batches are never mixed on a resume
+    assert threads.cases_solved == result.cases_solved == len(result.values)
+    np.testing.assert_array_equal(threads.status_codes, result.status_codes)
+    np.testing.assert_array_equal(threads.table["cycles"], result.table["cycles"])
+    np.testing.assert_allclose(threads.table["payload_kg"], result.table["payload_kg"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(threads.z, result.z, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(threads.table["dpayload_dr2"], result.table["dpayload_dr2"], rtol=1e-6)
+    # On this one-device CPU "auto" picks the threads.
+    assert sj.sweeps.resolve_runner("auto") == "threads"
+    assert sj.sweeps.resolve_runner("vmap") == "vmap"
 
 
 @pytest.mark.slow

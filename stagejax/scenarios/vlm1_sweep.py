@@ -196,6 +196,8 @@ def sweep_vlm1(
     data: VehicleData | None = None,
     solver: ESGRA | None = None,
     shard: bool = True,
+    runner: str = "auto",
+    workers: int | None = None,
     progress: bool = True,
     figures: bool = True,
     max_q: float | None = None,
@@ -213,7 +215,7 @@ def sweep_vlm1(
         data: vehicle data (default the packaged vlm1.toml); the nominal point of the grid.
         solver: ESGRA options (default `ESGRA()`: eps_q = 1e-10, tighter than single VLM-1 solves, so that
             batched and single solves agree to 1e-6 kg; cases that stall at the round-off floor are flagged).
-        batch, out, warm_start, shard, progress, figures: as in `stagejax.sweep`.
+        batch, out, warm_start, shard, runner, workers, progress, figures: as in `stagejax.sweep`.
         max_q: dynamic-pressure limit [Pa] of every case (`vlm1_problem`), or None (no limit).
         max_axial_g: axial load-factor limit [-] of every case, or None (no limit).
 
@@ -223,9 +225,9 @@ def sweep_vlm1(
         `nominal["payload_kg"]` is the warm start's payload.
 
     Raises:
-        ValueError: for an unknown scenario, transcription, parameter name or warm start, a bad grid, a
-            batch below 1, a warm-start vector of the wrong size, or a limit that is not a positive finite
-            number.
+        ValueError: for an unknown scenario, transcription, parameter name, warm start or runner, a bad
+            grid, a batch or a worker count below 1, a warm-start vector of the wrong size, or a limit
+            that is not a positive finite number.
     """
     family = vlm1_family(scenario, transcription, segments, data, max_q=max_q, max_axial_g=max_axial_g)
     return sweep(
@@ -237,6 +239,8 @@ def sweep_vlm1(
         warm_start=warm_start,
         solver=solver,
         shard=shard,
+        runner=runner,
+        workers=workers,
         progress=progress,
         figures=figures,
     )

@@ -1,10 +1,14 @@
-"""Sweeps: full-factorial grids over the named parameters of a problem family, solved in vmapped batches.
+"""Sweeps: full-factorial grids over the named parameters of a problem family, solved batch by batch.
 
 Every case is a full optimization of the family's problem at the case's values, started from the nominal
-optimum (or a given point), solved in batches by one jitted, vmapped ESGRA solve whose batch axis is
-sharded over all JAX devices. Each finished batch is written atomically under the output folder, keyed by
-a hash of the arguments, so an interrupted sweep resumes where it stopped and a rerun with the same
-arguments recomputes nothing. Failed cases are kept and flagged, never dropped.
+optimum (or a given point). A batch is solved by one of two runners: "vmap", one jitted, vmapped ESGRA
+solve whose batch axis is sharded over all JAX devices, or "threads", the single-case program (the one
+the nominal solve compiled) run on each case by a pool of threads, one per core, each thread taking the
+next case as soon as its last one is done. On a CPU with one JAX device the threads are the default: no
+batch program to compile, and the cases do not wait for the slowest one of a batch
+(benchmarks/results/2026-12-17-sweep-threads.md). Each finished batch is written atomically under the
+output folder, keyed by a hash of the arguments, so an interrupted sweep resumes where it stopped and a
+rerun with the same arguments recomputes nothing. Failed cases are kept and flagged, never dropped.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from ._table import OUTPUT, case_table, table_columns, write_tables
 
 _FORMAT = 2  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
 WARM_STARTS = ("nominal", "guess")
+RUNNERS = ("auto", "vmap", "threads")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +59,9 @@ class SweepResult:
         files: paths written (CSV, NPZ, figures).
         compile_s, solve_s: compile time (summed over the programs: the nominal case's and the batch's
             overlap, so it can exceed the wall time) and the time spent solving batches in this call [s].
+        runner: "vmap" or "threads", the runner that solved the batches.
+        batch: cases per batch.
+        cases_solved: cases solved by this call (the padding of a vmapped batch not counted).
     """
 
     label: str
@@ -70,6 +78,9 @@ class SweepResult:
     files: tuple[Path, ...]
     compile_s: float
     solve_s: float
+    runner: str = "vmap"
+    batch: int = 0
+    cases_solved: int = 0
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -121,8 +132,12 @@ def family_fingerprint(family: AbstractFamily) -> str:
     return h.hexdigest()
 
 
-def sweep_key(family: AbstractFamily, names, axes, batch, warm_start, solver: ESGRA) -> str:
-    """Hash of everything a sweep's results depend on (the checkpoint folder name)."""
+def sweep_key(family: AbstractFamily, names, axes, batch, warm_start, solver: ESGRA, runner="vmap") -> str:
+    """Hash of everything a sweep's results depend on (the checkpoint folder name).
+
+    The runner ("vmap" or "threads") enters the key: the two agree to round-off, not bit for bit, so the
+    batches of one sweep all come from one of them.
+    """
     if isinstance(warm_start, str):
         warm = warm_start
     else:
@@ -136,6 +151,8 @@ def sweep_key(family: AbstractFamily, names, axes, batch, warm_start, solver: ES
         "solver": repr(solver),
         "x64": bool(jax.config.jax_enable_x64),
     }
+    if runner != "vmap":  # the keys of vmapped sweeps are the ones they had before there were runners
+        record["runner"] = runner
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -184,6 +201,40 @@ def _progress(done: int, total: int, started: float, computed: int, stream=None)
     print(f"\rsweep: {done}/{total} cases, {rate_text}, ETA {eta_text}   ", end=end, file=stream, flush=True)
 
 
+def resolve_runner(runner: str, shard: bool = True) -> str:
+    """The runner a sweep uses: "auto" is "threads" on a CPU with one JAX device, else "vmap".
+
+    Raises:
+        ValueError: for a runner not in `RUNNERS`.
+    """
+    if runner not in RUNNERS:
+        raise ValueError(f"sweep(runner={runner!r}): use one of {RUNNERS}.")
+    if runner != "auto":
+        return runner
+    one_device = jax.device_count() == 1 or not shard
+    return "threads" if jax.default_backend() == "cpu" and one_device and jax.process_count() == 1 else "vmap"
+
+
+def default_workers() -> int:
+    """Threads of the "threads" runner: the cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on every platform
+        return max(1, os.cpu_count() or 1)
+
+
+def _threaded(run, rows, z0, workers: int) -> dict[str, np.ndarray]:
+    """The cases `rows` (k, len(names)) solved by `run(row, z0)` on `workers` threads, stacked like a
+    batch. XLA runs a compiled program without holding the GIL, so the threads solve in parallel."""
+
+    def one(row):
+        return _flatten_result(jax.block_until_ready(run(row, z0)))
+
+    with concurrent.futures.ThreadPoolExecutor(min(workers, len(rows))) as pool:
+        solved = list(pool.map(one, rows))
+    return {k: np.stack([r[k] for r in solved]) for k in solved[0]}
+
+
 def _base_solve(family, base, solver, folder, write):
     stored = _load(folder / "base.npz") if folder is not None else None
     seconds = 0.0
@@ -217,10 +268,12 @@ def sweep(
     warm_start: str | np.ndarray = "nominal",
     solver: ESGRA | None = None,
     shard: bool = True,
+    runner: str = "auto",
+    workers: int | None = None,
     progress: bool = True,
     figures: bool = True,
 ) -> SweepResult:
-    """Full-factorial sweep of a problem family: one optimization per grid point, in vmapped batches.
+    """Full-factorial sweep of a problem family: one optimization per grid point, batch by batch.
 
     Arguments:
         builder: a problem family (`AbstractFamily`, e.g. `stagejax.scenarios.VLM1Family`) or a function
@@ -228,15 +281,19 @@ def sweep(
             problems must differ in numbers only (one structure).
         grid: parameter name -> values. The cases are the full factorial, the last name varying fastest.
         nominal: with a builder function: every parameter's nominal value (the warm start's point).
-        batch: cases per vmapped solve (at most the number of cases, rounded up to a multiple of the
-            device count; the last batch is padded with the nominal case, whose results are discarded).
+        batch: cases per batch, the unit of the checkpoints (at most the number of cases; with the
+            "vmap" runner rounded up to a multiple of the device count, and the last batch padded with
+            the nominal case, whose results are discarded).
         out: output folder for the CSV, NPZ, figures and the checkpoints (out/checkpoints/<key>/); None
             keeps everything in memory (no resume).
         stem: file name stem of the tables and figures in `out` (the names are appended).
         warm_start: "nominal" (solve the nominal problem once from its guess and start every case from
             its optimum), "guess" (every case from the nominal problem's guess) or an (n,) decision vector.
         solver: ESGRA options (default `ESGRA()`).
-        shard: shard the batch axis over all JAX devices.
+        shard: shard the batch axis over all JAX devices ("vmap" runner).
+        runner: "vmap" (one vmapped solve per batch), "threads" (the single-case program on each case,
+            `workers` threads) or "auto" ("threads" on a CPU with one JAX device, else "vmap").
+        workers: threads of the "threads" runner (default: the cores this process may run on).
         progress: print a progress line (cases done, rate, ETA) to stderr.
         figures: write the family's figures (1-D and 2-D grids) into `out`.
 
@@ -245,24 +302,30 @@ def sweep(
         and its derivative with respect to each name, cycles, status and the final P and Q.
 
     Raises:
-        ValueError: for an unknown parameter name or warm start, a bad grid, a batch below 1, a
-            warm-start vector of the wrong size, or a builder function without nominal values.
+        ValueError: for an unknown parameter name, warm start or runner, a bad grid, a batch or a worker
+            count below 1, a warm-start vector of the wrong size, or a builder function without nominal
+            values.
     """
     family = as_family(builder, nominal)
     solver = ESGRA() if solver is None else solver
     if not isinstance(batch, int) or batch < 1:
         raise ValueError(f"sweep(batch={batch!r}) must be a positive integer.")
+    runner = resolve_runner(runner, shard)
+    if workers is None:
+        workers = default_workers()
+    elif not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise ValueError(f"sweep(workers={workers!r}) must be a positive integer.")
     names, axes, cases = full_factorial(grid)
     family.check(names)
     if isinstance(warm_start, str) and warm_start not in WARM_STARTS:
         raise ValueError(f"sweep(warm_start={warm_start!r}): use one of {WARM_STARTS} or a decision vector.")
-    n_dev = len(jax.devices()) if shard else 1
+    n_dev = len(jax.devices()) if shard and runner == "vmap" else 1
     # Never wider than the grid: a 3-case sweep in a batch of 32 would solve 29 padding cases.
     batch = min(batch, len(cases))
     batch = -(-batch // n_dev) * n_dev
     nominal_row = family.row()
     columns_of = [family.names().index(n) for n in names]
-    key = sweep_key(family, names, axes, batch, warm_start, solver)
+    key = sweep_key(family, names, axes, batch, warm_start, solver, runner)
     folder = None if out is None else Path(out) / "checkpoints" / key
     # On several hosts (jax.distributed) every process computes the same gathered results; one writes.
     write = folder is not None and jax.process_index() == 0
@@ -273,6 +336,7 @@ def sweep(
             "grid": {n: a.tolist() for n, a in zip(names, axes, strict=True)},
             "batch": batch,
             "warm_start": warm_start if isinstance(warm_start, str) else "vector",
+            "runner": runner,
         }
         (folder / "arguments.json").write_text(json.dumps(arguments, indent=1))
 
@@ -292,12 +356,13 @@ def sweep(
     todo = [b for b in range(n_batches) if results[b] is None]
     # The batch program depends on the shapes only: it is got (traced and compiled, or loaded) in a
     # second thread while this one solves the nominal case. XLA compiles without holding the GIL, so on
-    # a cold start the two compiles overlap.
+    # a cold start the two compiles overlap. The threads runner solves with the single-case program.
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         pending = None
-        if todo:
+        if todo and runner == "vmap":
             template = np.tile(nominal_row, (batch, 1)), np.zeros((batch, n))
             pending = pool.submit(compile_batch, family, *template, solver, shard=shard)
+
         compile_s = 0.0
         nominal_record: dict[str, float] = {}
         if isinstance(warm_start, str) and warm_start == "nominal":
@@ -319,11 +384,17 @@ def sweep(
             padded = np.tile(nominal_row, (batch, 1))
             padded[:k, columns_of] = rows
             if run is None:
-                run, seconds = pending.result()
+                # (The threads' program is the nominal solve's, in memory by now with that warm start.)
+                if runner == "vmap":
+                    run, seconds = pending.result()
+                else:
+                    run, seconds = compile_case(family, nominal_row, z_start, solver)
                 compile_s += seconds
             t = time.perf_counter()
-            r = run(padded, z0)
-            arrays = {k2: v[:k] for k2, v in _flatten_result(gather(r)).items()}
+            if runner == "vmap":
+                arrays = {k2: v[:k] for k2, v in _flatten_result(gather(run(padded, z0))).items()}
+            else:
+                arrays = _threaded(run, padded[:k], z_start, workers)
             arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
             solve_s += time.perf_counter() - t
             arrays["values"] = rows
@@ -356,6 +427,9 @@ def sweep(
         files=(),
         compile_s=compile_s,
         solve_s=solve_s,
+        runner=runner,
+        batch=batch,
+        cases_solved=done - done_before,
     )
     if out is not None and jax.process_index() == 0:
         path = Path(out) / f"{stem}_{'_'.join(names)}"
