@@ -53,8 +53,8 @@ _cache.enable_cache()
 # `--dist loadfile` the workers take whole files in collection order (pyproject.toml turns off
 # pytest-xdist's reordering by test count), so the long files start first and the short ones fill the ends.
 # pytest-xdist hands each of the n workers two files to begin with, worker k files k and n + k: on two
-# workers the first runs test_sweeps.py and then test_notebooks.py, whose notebook 02 loads the sweep
-# programs that test_sweeps.py compiled (with another number of workers it may compile them itself).
+# workers the first runs test_sweeps.py and then test_notebooks.py, whose notebook 02 loads the sweep's
+# single-case program that test_sweeps.py compiled (with another number of workers it may compile it).
 _SLOW_FILES = (
     "test_sweeps.py",
     "test_esgra.py",

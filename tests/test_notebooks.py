@@ -4,7 +4,7 @@ The notebooks are thin (they call the library), so what this checks is that the 
 as written: each notebook is executed with nbclient in a fresh kernel (the "python3" kernel of the test
 environment), from the notebooks/ folder as working directory, with the environment variables that make
 it small: 5 segments per phase, only the nominal case and scenario 1 in notebook 01, one 2 x 2 sweep (of
-scenario 2, 5 segments, one batch of 4: the programs that tests/test_sweeps.py compiles) in notebook 02.
+scenario 2, 5 segments: the single-case program that tests/test_sweeps.py compiles) in notebook 02.
 The executed copy and every figure go to the test's temporary folder, never into the repository. The
 suite's cache (tests/conftest.py) reaches the kernels through the environment, so a kernel loads the
 programs that another process of the suite compiled before.

@@ -5,8 +5,9 @@ CLI parsing, and a sweep of a problem that is not VLM-1 against its analytic opt
 The VLM-1 solves use scenario 2 (k1, k2 free with mp1 + mp2 fixed: a full staging optimization) on a
 5-segment Hermite-Simpson mesh in batches of 4, so that one compile of the single-case function and one of
 the batched function serve the VLM-1 tests of this file, and the scenario-2 sweep of
-notebooks/02_technology_sweeps.ipynb as tests/test_notebooks.py runs it (the same programs, loaded from the
-suite's cache; tests/conftest.py runs this file before that one on the same worker). On that coarse mesh
+notebooks/02_technology_sweeps.ipynb as tests/test_notebooks.py runs it (its threads runner loads the
+single-case program from the suite's cache; tests/conftest.py runs this file before that one on the same
+worker). On that coarse mesh
 the payload (206.34 kg nominal) is not the converged-mesh value, but every check here is a consistency
 check of the sweep machinery on the same discretised problem. The sharding and the generic sweep use
 brachistochrone families (small programs).
