@@ -4,8 +4,8 @@ Every case is a full optimization of the family's problem at the case's values, 
 optimum (or a given point). A batch is solved by one of two runners: "vmap", one jitted, vmapped ESGRA
 solve whose batch axis is sharded over all JAX devices, or "threads", the single-case program (the one
 the nominal solve compiled) run on each case by a pool of threads, one per core, each thread taking the
-next case as soon as its last one is done. On a CPU with one JAX device the threads are the default: no
-batch program to compile, and the cases do not wait for the slowest one of a batch
+next case of the grid as soon as its last one is done. On a CPU with one JAX device the threads are the
+default: no batch program to compile, and no case waits for the slowest one of a batch
 (benchmarks/results/2026-12-17-sweep-threads.md). Each finished batch is written atomically under the
 output folder, keyed by a hash of the arguments, so an interrupted sweep resumes where it stopped and a
 rerun with the same arguments recomputes nothing. Failed cases are kept and flagged, never dropped.
@@ -223,16 +223,30 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _threaded(run, rows, z0, workers: int) -> dict[str, np.ndarray]:
-    """The cases `rows` (k, len(names)) solved by `run(row, z0)` on `workers` threads, stacked like a
-    batch. XLA runs a compiled program without holding the GIL, so the threads solve in parallel."""
+class _CaseQueue:
+    """The threads runner: every pending case of the sweep is queued at once, so a thread takes the next
+    case (of a later batch, too) as soon as its last one is done, and a batch is collected, in order, when
+    all its cases are. XLA runs a compiled program without holding the GIL, so the threads solve side by
+    side."""
 
-    def one(row):
-        return _flatten_result(jax.block_until_ready(run(row, z0)))
+    def __init__(self, run, z0, workers: int):
+        self._run, self._z0 = run, z0
+        self._pool = concurrent.futures.ThreadPoolExecutor(workers)
+        self._pending: dict[int, list] = {}
 
-    with concurrent.futures.ThreadPoolExecutor(min(workers, len(rows))) as pool:
-        solved = list(pool.map(one, rows))
-    return {k: np.stack([r[k] for r in solved]) for k in solved[0]}
+    def _one(self, row) -> dict[str, np.ndarray]:
+        return _flatten_result(jax.block_until_ready(self._run(row, self._z0)))
+
+    def submit(self, b: int, rows) -> None:
+        self._pending[b] = [self._pool.submit(self._one, row) for row in rows]
+
+    def collect(self, b: int) -> dict[str, np.ndarray]:
+        """The cases of batch b stacked like a vmapped batch's (waits for them)."""
+        solved = [f.result() for f in self._pending.pop(b)]
+        return {k: np.stack([r[k] for r in solved]) for k in solved[0]}
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _base_solve(family, base, solver, folder, write):
@@ -376,37 +390,50 @@ def sweep(
         if progress:
             _progress(done, n_cases, started, 0)
         computed, solve_s = [], 0.0
-        run = None
+        run, queue = None, None
         z0 = np.tile(z_start, (batch, 1))
-        for b in todo:
+
+        def batch_rows(b):
             rows = cases[b * batch : (b + 1) * batch]
-            k = rows.shape[0]
             padded = np.tile(nominal_row, (batch, 1))
-            padded[:k, columns_of] = rows
-            if run is None:
-                # (The threads' program is the nominal solve's, in memory by now with that warm start.)
-                if runner == "vmap":
+            padded[: rows.shape[0], columns_of] = rows
+            return rows, padded
+
+        try:
+            for b in todo:
+                rows, padded = batch_rows(b)
+                k = rows.shape[0]
+                if run is None and runner == "vmap":
                     run, seconds = pending.result()
-                else:
+                    compile_s += seconds
+                elif run is None:
+                    # The nominal solve's program (in memory by now, with that warm start); every pending
+                    # case is queued at once.
                     run, seconds = compile_case(family, nominal_row, z_start, solver)
-                compile_s += seconds
-            t = time.perf_counter()
-            if runner == "vmap":
-                arrays = {k2: v[:k] for k2, v in _flatten_result(gather(run(padded, z0))).items()}
-            else:
-                arrays = _threaded(run, padded[:k], z_start, workers)
-            arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
-            solve_s += time.perf_counter() - t
-            arrays["values"] = rows
-            if write:
-                _write_atomic(folder / f"batch_{b:05d}.npz", arrays)
-                with open(folder / "computed.log", "a") as log:
-                    log.write(f"{b}\n")
-            results[b] = arrays
-            computed.append(b)
-            done += k
-            if progress:
-                _progress(done, n_cases, started, done - done_before)
+                    compile_s += seconds
+                    queue = _CaseQueue(run, z_start, workers)
+                    for later in todo:
+                        queue.submit(later, batch_rows(later)[1][: min(batch, n_cases - later * batch)])
+                t = time.perf_counter()
+                if runner == "vmap":
+                    arrays = {k2: v[:k] for k2, v in _flatten_result(gather(run(padded, z0))).items()}
+                else:
+                    arrays = queue.collect(b)
+                arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
+                solve_s += time.perf_counter() - t
+                arrays["values"] = rows
+                if write:
+                    _write_atomic(folder / f"batch_{b:05d}.npz", arrays)
+                    with open(folder / "computed.log", "a") as log:
+                        log.write(f"{b}\n")
+                results[b] = arrays
+                computed.append(b)
+                done += k
+                if progress:
+                    _progress(done, n_cases, started, done - done_before)
+        finally:
+            if queue is not None:
+                queue.close()
 
     merged = {k2: np.concatenate([r[k2] for r in results]) for k2 in results[0]}
     table = case_table(names, cases, merged)
