@@ -30,7 +30,7 @@ import stagejax  # noqa: F401  (float64)
 from stagejax.nlp import ESGRA, DenseGram, StructuredGram
 from stagejax.scenarios import vlm1_family
 from stagejax.sweeps import compile_batch, compile_case
-from stagejax.sweeps._sweep import default_workers
+from stagejax.sweeps._batches import default_workers
 
 
 def main(argv=None):
@@ -54,8 +54,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
     grams = {"structured": StructuredGram(), "dense": DenseGram()}
-    batch_solver = ESGRA(gram=grams[args.batch_factorisation])
-    solver = ESGRA(gram=grams[args.loop_factorisation])
+    # The VLM-1 sweeps' tolerance (vlm1_solver(): eps_q = 1e-8).
+    batch_solver = ESGRA(gram=grams[args.batch_factorisation], eps_q=1e-8)
+    solver = ESGRA(gram=grams[args.loop_factorisation], eps_q=1e-8)
     print(f"factorisation: batch {args.batch_factorisation}, loop {args.loop_factorisation}")
     print(f"devices: {jax.devices()}; VLM-1 scenario {args.scenario}, {args.segments} segments per phase")
 

@@ -240,11 +240,13 @@ def _read(path: Path):
 
 @functools.cache
 def _host_tag() -> str:
-    """The backend, device kind and count, platform version and (on the CPU) host processor an executable
-    is for (an executable loaded in a process with another number of devices fails when it runs)."""
-    device = jax.devices()[0]
+    """The backend, device kind, local device count, platform version and (on the CPU) host processor an
+    executable is for, and the id of the process's first device, which a serialised executable names: in a
+    jax.distributed job process 0's is the single process's, each other process has its own. (An executable
+    loaded in a process with another number of devices fails when it runs.)"""
+    device = jax.local_devices()[0]
     parts = [jax.default_backend(), device.device_kind, str(getattr(device.client, "platform_version", ""))]
-    parts.append(f"devices {jax.local_device_count()} of {jax.device_count()}")
+    parts.append(f"devices {jax.local_device_count()}, first {device.id}")
     if jax.default_backend() == "cpu":
         try:
             lines = Path("/proc/cpuinfo").read_text().splitlines()
@@ -296,7 +298,11 @@ def _read_executable(path: Path):
         if not _kernels_ready(targets):
             return None
         os.utime(path)
-        return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+        # On this process's first device: by default it would go to every device of the job.
+        device = jax.local_devices()[0]
+        return serialize_executable.deserialize_and_load(
+            payload, in_tree, out_tree, backend=device.client, execution_devices=[device]
+        )
     except FileNotFoundError:
         return None
     except Exception as err:  # truncated, foreign or for another jaxlib: compile again and overwrite it

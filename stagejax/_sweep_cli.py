@@ -4,6 +4,7 @@
                         [--transcription {collocation,shooting}] [--segments N] [--batch B] [--out DIR]
                         [--warm-start {nominal,guess}] [--no-figures] [--data FILE]
                         [--max-q PA] [--max-axial-g G]
+                        [--coordinator HOST:PORT --num-processes N --process-id I [--timeout S]]
 
 A grid axis is NAME=START:STOP:COUNT (evenly spaced, both ends included) or NAME=V1,V2,...; names as
 in `stagejax.scenarios.sweep_vlm1` (ms0<k>, r<k>, isp<k>, thrust<k>, mp_ref<k>, mp12_scale). Exit codes as
@@ -99,6 +100,17 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--warm-start", choices=("nominal", "guess"), default="nominal")
     p.add_argument("--no-figures", action="store_true", help="write the CSV and NPZ only")
     p.add_argument("--data", type=Path, default=None, help="vehicle data TOML (default: packaged vlm1.toml)")
+    job = p.add_argument_group(
+        "several processes (jax.distributed)",
+        "run the same command in every process, each with its --process-id; process 0 listens at "
+        "--coordinator and writes the files",
+    )
+    job.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's address")
+    job.add_argument("--num-processes", type=_positive, default=1, metavar="N", help="processes (1)")
+    job.add_argument("--process-id", type=int, default=0, metavar="I", help="this process, 0..N-1 (0)")
+    job.add_argument(
+        "--timeout", type=_positive, default=120, metavar="S", help="seconds to wait for the others (120)"
+    )
     from .cli import add_limit_options
 
     add_limit_options(p)
@@ -108,6 +120,17 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
 
 def run_sweep_command(args) -> int:
     """Handler of `stagejax sweep vlm1`: run the sweep, print a summary, return the exit code."""
+    if args.num_processes > 1 or args.coordinator is not None:
+        from .sweeps import initialize_distributed
+
+        if args.coordinator is None:
+            print("stagejax: error: --num-processes > 1 needs --coordinator HOST:PORT", file=sys.stderr)
+            return 2
+        try:  # before anything runs on JAX
+            initialize_distributed(args.coordinator, args.num_processes, args.process_id, args.timeout)
+        except (ValueError, RuntimeError) as err:
+            print(f"stagejax: error: {err}", file=sys.stderr)
+            return 2
     from .scenarios.vehicle_data import load_vehicle_data
     from .scenarios.vlm1_sweep import sweep_vlm1
 
@@ -123,11 +146,12 @@ def run_sweep_command(args) -> int:
         print(f"stagejax: error: data file: {err}", file=sys.stderr)
         return 2
     n_cases = int(np.prod([len(v) for v in grid.values()]))
+    job = f", process {args.process_id} of {args.num_processes}" if args.num_processes > 1 else ""
     print(
         f"sweeping VLM-1 scenario {args.scenario} / {args.transcription}, {args.segments} segments per "
         f"phase: "
         f"{n_cases} cases over {', '.join(grid)} in batches of {min(args.batch, n_cases)} "
-        f"(runner {args.runner}) ...",
+        f"(runner {args.runner}{job}) ...",
         flush=True,
     )
     try:

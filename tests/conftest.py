@@ -66,6 +66,7 @@ _SLOW_FILES = (
     "test_transcription.py",
     "test_limits.py",
     "test_cache.py",
+    "test_distributed.py",
 )
 
 

@@ -31,7 +31,7 @@ import pytest
 
 import stagejax as sj
 from stagejax._sweep_cli import add_sweep_subparser, parse_axis
-from stagejax.nlp import ESGRA, Status
+from stagejax.nlp import Status
 from stagejax.physics.vehicle import Vehicle
 from stagejax.scenarios._vehicle_values import (
     VehicleValues,
@@ -42,6 +42,7 @@ from stagejax.scenarios._vehicle_values import (
     values_for,
 )
 from stagejax.scenarios.textbook import brachistochrone as B
+from stagejax.scenarios.vlm1 import vlm1_solver
 from stagejax.scenarios.vlm1_design import optimize_propellant_scale, sweep_optimum
 from stagejax.scenarios.vlm1_sweep import VLM1Family, payload_sensitivities, sweep_vlm1, vlm1_family
 from stagejax.sweeps import compile_case, full_factorial
@@ -235,12 +236,12 @@ def test_resume_recomputes_nothing(swept, family):
     # Other arguments, other key: nothing is reused across configurations.
     other = {"r2": GRID["r2"], "ms02": [383.0, 434.0]}
     names, axes, _ = full_factorial(other)
-    assert sweep_key(family, names, axes, BATCH, "nominal", ESGRA()) != result.key
+    assert sweep_key(family, names, axes, BATCH, "nominal", vlm1_solver()) != result.key
     # The same grid over another mesh is another family, so another key.
     names, axes, _ = full_factorial(GRID)
-    assert sweep_key(family, names, axes, BATCH, "nominal", ESGRA()) == result.key
+    assert sweep_key(family, names, axes, BATCH, "nominal", vlm1_solver()) == result.key
     coarser = vlm1_family(SCENARIO, "collocation", SEGMENTS - 1)
-    assert sweep_key(coarser, names, axes, BATCH, "nominal", ESGRA()) != result.key
+    assert sweep_key(coarser, names, axes, BATCH, "nominal", vlm1_solver()) != result.key
 
 
 @pytest.mark.slow
@@ -271,7 +272,7 @@ def test_interrupted_sweep_resumes_missing_batch(swept, tmp_path):
 def test_batch_equals_loop_of_single_solves(swept, family):
     out, result = swept
     z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
-    run, _ = compile_case(family, family.row(), z0, ESGRA())
+    run, _ = compile_case(family, family.row(), z0, vlm1_solver())
     for i, row in enumerate(result.values):
         r = run(family.row(dict(zip(result.names, row, strict=True))), z0)
         assert int(r.status) == result.status_codes[i]
@@ -320,10 +321,10 @@ def test_sensitivities_against_finite_differences(swept, family, tp):
     row0 = family.row()
     index = [family.names().index(n) for n in names]
     assert np.allclose(row0[index], [nominal_value(base, n) for n in names])
-    # The re-solves use the sweep's own solver (Q <= 1e-10), so they run the single-case program that the
+    # The re-solves use the sweep's own solver (Q <= 1e-8), so they run the single-case program that the
     # sweep compiled. (On 4 segments the r2 + 0.002 case sits where the Jacobian jumps, a kink of the
     # piecewise model, and cannot reach 1e-10; on this mesh every re-solve below converges.)
-    run, _ = compile_case(family, row0, z0, ESGRA())
+    run, _ = compile_case(family, row0, z0, vlm1_solver())
     nominal = run(row0, z0)
     steps = {"ms01": 20.0, "ms02": 20.0, "r1": 0.002, "r2": 0.002}
 

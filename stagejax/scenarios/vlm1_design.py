@@ -29,7 +29,7 @@ from ..nlp import ESGRA, Status, status_code
 from ..sweeps import compile_case
 from ._vehicle_values import SCALE_NAME, VehicleValues, find_vehicle
 from .vehicle_data import VehicleData
-from .vlm1 import SWEEP_SEGMENTS
+from .vlm1 import SWEEP_SEGMENTS, vlm1_solver
 from .vlm1_sweep import vlm1_family
 
 
@@ -123,7 +123,7 @@ def optimize_propellant_scale(
         )
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"optimize_propellant_scale(steps={steps!r}) must be a positive integer.")
-    solver = ESGRA() if solver is None else solver
+    solver = vlm1_solver() if solver is None else solver
     family = vlm1_family(scenario, transcription, segments, data)
     tp = family.base()
     base = VehicleValues.of(find_vehicle(tp))

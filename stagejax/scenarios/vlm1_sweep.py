@@ -40,7 +40,7 @@ from ._vehicle_values import (
 )
 from .ascent import flight_loads
 from .vehicle_data import VehicleData, load_vehicle_data
-from .vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_transcription
+from .vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_solver, vlm1_transcription
 
 _UNITS = {"ms0": "[kg]", "r": "[-]", "isp": "[s]", "thrust": "[N]", "mp_ref": "[kg]", "mp12_scale": "[-]"}
 
@@ -213,8 +213,9 @@ def sweep_vlm1(
         transcription: "collocation" (Hermite-Simpson) or "shooting".
         segments: segments per phase.
         data: vehicle data (default the packaged vlm1.toml); the nominal point of the grid.
-        solver: ESGRA options (default `ESGRA()`: eps_q = 1e-10, tighter than single VLM-1 solves, so that
-            batched and single solves agree to 1e-6 kg; cases that stall at the round-off floor are flagged).
+        solver: ESGRA options (default `vlm1_solver()`, eps_q = 1e-8, as every VLM-1 run: about 1e-6 kg
+            of payload, docs/solver.md, Tolerances; ESGRA's own 1e-10 is at the round-off floor of some
+            points of the map, where a case may end with `step_failed`).
         batch, out, warm_start, shard, runner, workers, progress, figures: as in `stagejax.sweep`.
         max_q: dynamic-pressure limit [Pa] of every case (`vlm1_problem`), or None (no limit).
         max_axial_g: axial load-factor limit [-] of every case, or None (no limit).
@@ -230,6 +231,7 @@ def sweep_vlm1(
             that is not a positive finite number.
     """
     family = vlm1_family(scenario, transcription, segments, data, max_q=max_q, max_axial_g=max_axial_g)
+    solver = vlm1_solver() if solver is None else solver
     return sweep(
         family,
         grid,

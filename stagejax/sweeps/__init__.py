@@ -9,6 +9,7 @@ family, its sweep and design loop live in `stagejax.scenarios` (`VLM1Family`, `s
 `optimize_propellant_scale`).
 """
 
+from ._distributed import initialize_distributed as initialize_distributed
 from ._engine import CaseResult as CaseResult
 from ._engine import compile_batch as compile_batch
 from ._engine import compile_case as compile_case

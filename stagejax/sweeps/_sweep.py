@@ -30,7 +30,9 @@ import numpy as np
 
 from .._cache import fingerprint
 from ..nlp import ESGRA, Status, status_code, status_message
-from ._engine import CaseResult, compile_batch, compile_case, gather
+from ._batches import CaseQueue, Store, default_workers, flatten_result, load, write_atomic
+from ._distributed import Exchange
+from ._engine import compile_batch, compile_case, gather
 from ._family import AbstractFamily, as_family
 from ._table import OUTPUT, case_table, table_columns, write_tables
 
@@ -156,53 +158,8 @@ def sweep_key(family: AbstractFamily, names, axes, batch, warm_start, solver: ES
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _write_atomic(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    # np.savez on a file object (so no ".npz" is appended), fsync, then rename: a reader never sees a
-    # half-written batch, and an interrupted write leaves only a stray .tmp file.
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _load(path: Path) -> dict[str, np.ndarray] | None:
-    try:
-        with np.load(path) as f:
-            return {k: f[k] for k in f.files}
-    except (OSError, ValueError, EOFError):
-        return None  # absent or unreadable (e.g. truncated by a crash): recompute it
-
-
-def _flatten_result(r: CaseResult) -> dict[str, np.ndarray]:
-    out = {}
-    for field in dataclasses.fields(r):
-        value = getattr(r, field.name)
-        if field.name == "multipliers":
-            for sub in ("eq", "ineq", "lower", "upper"):
-                out[f"multipliers.{sub}"] = np.asarray(getattr(value, sub))
-        elif field.name == "outputs":
-            for sub, v in value.items():
-                out[OUTPUT + sub] = np.asarray(v)
-        else:
-            out[field.name] = np.asarray(value)
-    return out
-
-
-def _progress(done: int, total: int, started: float, computed: int, stream=None) -> None:
-    stream = sys.stderr if stream is None else stream
-    elapsed = time.perf_counter() - started
-    rate = computed / elapsed if elapsed > 0 and computed else float("nan")
-    eta = (total - done) / rate if rate == rate and rate > 0 else float("nan")
-    eta_text = f"{eta:.0f} s" if eta == eta else "?"
-    rate_text = f"{rate:.2f} cases/s" if rate == rate else "- cases/s"
-    end = "\n" if done >= total else ""
-    print(f"\rsweep: {done}/{total} cases, {rate_text}, ETA {eta_text}   ", end=end, file=stream, flush=True)
-
-
 def resolve_runner(runner: str, shard: bool = True) -> str:
-    """The runner a sweep uses: "auto" is "threads" on a CPU with one JAX device, else "vmap".
+    """The runner a sweep uses: "auto" is "threads" on a CPU with one JAX device per process, else "vmap".
 
     Raises:
         ValueError: for a runner not in `RUNNERS`.
@@ -211,54 +168,21 @@ def resolve_runner(runner: str, shard: bool = True) -> str:
         raise ValueError(f"sweep(runner={runner!r}): use one of {RUNNERS}.")
     if runner != "auto":
         return runner
-    one_device = jax.device_count() == 1 or not shard
-    return "threads" if jax.default_backend() == "cpu" and one_device and jax.process_count() == 1 else "vmap"
-
-
-def default_workers() -> int:
-    """Threads of the "threads" runner: the cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on every platform
-        return max(1, os.cpu_count() or 1)
-
-
-class _CaseQueue:
-    """The threads runner: every pending case of the sweep is queued at once, so a thread takes the next
-    case (of a later batch, too) as soon as its last one is done, and a batch is collected, in order, when
-    all its cases are. XLA runs a compiled program without holding the GIL, so the threads solve side by
-    side."""
-
-    def __init__(self, run, z0, workers: int):
-        self._run, self._z0 = run, z0
-        self._pool = concurrent.futures.ThreadPoolExecutor(workers)
-        self._pending: dict[int, list] = {}
-
-    def _one(self, row) -> dict[str, np.ndarray]:
-        return _flatten_result(jax.block_until_ready(self._run(row, self._z0)))
-
-    def submit(self, b: int, rows) -> None:
-        self._pending[b] = [self._pool.submit(self._one, row) for row in rows]
-
-    def collect(self, b: int) -> dict[str, np.ndarray]:
-        """The cases of batch b stacked like a vmapped batch's (waits for them)."""
-        solved = [f.result() for f in self._pending.pop(b)]
-        return {k: np.stack([r[k] for r in solved]) for k in solved[0]}
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+    # One CPU device per process (several processes share the batches out, stagejax/sweeps/_distributed.py).
+    one_device = jax.local_device_count() == 1 or not shard
+    return "threads" if jax.default_backend() == "cpu" and one_device else "vmap"
 
 
 def _base_solve(family, base, solver, folder, write):
-    stored = _load(folder / "base.npz") if folder is not None else None
+    stored = load(folder / "base.npz") if folder is not None else None
     seconds = 0.0
     if stored is None:
         guess = base.guess()
         nominal_row = family.row()
         run, seconds = compile_case(family, nominal_row, guess, solver)
-        stored = {k: v for k, v in _flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
+        stored = {k: v for k, v in flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
         if write:
-            _write_atomic(folder / "base.npz", stored)
+            write_atomic(folder / "base.npz", stored)
         code = int(stored["status"])
         if code != status_code(Status.converged):
             print(
@@ -269,6 +193,15 @@ def _base_solve(family, base, solver, folder, write):
     nominal = {"objective": float(stored["objective"])}
     nominal.update({k.removeprefix(OUTPUT): float(v) for k, v in stored.items() if k.startswith(OUTPUT)})
     return stored["z"], nominal, seconds
+
+
+def _start_arrays(z_start, nominal: dict[str, float]) -> dict[str, np.ndarray]:
+    # The nominal optimum and its record, as the arrays process 0 sends the others.
+    return {
+        "z": np.asarray(z_start),
+        "names": np.array(list(nominal)),
+        "values": np.array(list(nominal.values())),
+    }
 
 
 def sweep(
@@ -362,78 +295,103 @@ def sweep(
         if z_start.shape != (n,):
             raise ValueError(f"sweep(warm_start=...) must have shape ({n},); got {z_start.shape}.")
     n_cases = cases.shape[0]
-    n_batches = -(-n_cases // batch)
-    results: list[dict[str, np.ndarray] | None] = [None] * n_batches
-    if folder is not None:
-        for b in range(n_batches):
-            results[b] = _load(folder / f"batch_{b:05d}.npz")
-    todo = [b for b in range(n_batches) if results[b] is None]
+    store = Store(folder, write, n_cases, batch, progress and jax.process_index() == 0)
+    # Several processes (jax.distributed) with the threads runner deal the batches out between them
+    # (stagejax/sweeps/_distributed.py); process 0 reads the checkpoints and tells the others what is left.
+    exchange = Exchange(key) if runner == "threads" and jax.process_count() > 1 else None
+    if exchange is None or exchange.lead:
+        todo = store.load()
+    if exchange is not None:
+        left = exchange.share(
+            "todo", {"todo": np.isin(np.arange(len(store.results)), todo)} if exchange.lead else None
+        )
+        todo = [int(b) for b in np.flatnonzero(left["todo"])]
+        if exchange.lead:
+            for b, arrays in enumerate(store.results):
+                if arrays is not None:
+                    exchange.publish(b, arrays)
+    mine = todo if exchange is None else exchange.mine(todo)
+
+    def batch_rows(b):
+        rows = cases[b * batch : (b + 1) * batch]
+        padded = np.tile(nominal_row, (batch, 1))
+        padded[: rows.shape[0], columns_of] = rows
+        return rows, padded
+
+    def finish(b, rows, arrays):
+        arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
+        arrays["values"] = rows
+        if exchange is not None:
+            exchange.publish(b, arrays)
+        store.put(b, arrays)
+
     # The batch program depends on the shapes only: it is got (traced and compiled, or loaded) in a
     # second thread while this one solves the nominal case. XLA compiles without holding the GIL, so on
     # a cold start the two compiles overlap. The threads runner solves with the single-case program.
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        pending = None
-        if todo and runner == "vmap":
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        pending = fetched = None
+        if mine and runner == "vmap":
             template = np.tile(nominal_row, (batch, 1)), np.zeros((batch, n))
             pending = pool.submit(compile_batch, family, *template, solver, shard=shard)
+        run, queue, compile_s = None, None, 0.0
+        if exchange is not None and not exchange.lead and mine:
+            # While process 0 solves the nominal case (only the start's shape enters the program).
+            run, compile_s = compile_case(family, nominal_row, np.zeros(n), solver)
 
-        compile_s = 0.0
         nominal_record: dict[str, float] = {}
         if isinstance(warm_start, str) and warm_start == "nominal":
-            z_start, nominal_record, compile_s = _base_solve(family, base, solver, folder, write)
+            if exchange is None or exchange.lead:
+                z_start, nominal_record, seconds = _base_solve(family, base, solver, folder, write)
+                compile_s += seconds
+            if exchange is not None:
+                start = exchange.share(
+                    "start", _start_arrays(z_start, nominal_record) if exchange.lead else None
+                )
+                z_start = start["z"]
+                nominal_record = dict(zip(start["names"].tolist(), start["values"].tolist(), strict=True))
         elif isinstance(warm_start, str):
             z_start = np.asarray(base.guess())
 
-        done = n_cases - sum(min(batch, n_cases - b * batch) for b in todo)
-        done_before = done
         started = time.perf_counter()
-        if progress:
-            _progress(done, n_cases, started, 0)
-        computed, solve_s = [], 0.0
-        run, queue = None, None
+        store.start()
         z0 = np.tile(z_start, (batch, 1))
-
-        def batch_rows(b):
-            rows = cases[b * batch : (b + 1) * batch]
-            padded = np.tile(nominal_row, (batch, 1))
-            padded[: rows.shape[0], columns_of] = rows
-            return rows, padded
-
+        if exchange is not None and exchange.lead:
+            # Process 0 writes the others' batches as they arrive, while its threads solve its own.
+            others = [b for b in todo if b not in set(mine)]
+            fetched = pool.submit(lambda: [store.put(b, exchange.fetch(b)) for b in others])
         try:
-            for b in todo:
+            for b in mine:
                 rows, padded = batch_rows(b)
-                k = rows.shape[0]
                 if run is None and runner == "vmap":
                     run, seconds = pending.result()
                     compile_s += seconds
                 elif run is None:
-                    # The nominal solve's program (in memory by now, with that warm start); every pending
-                    # case is queued at once.
+                    # The nominal solve's program (in memory by now, with that warm start).
                     run, seconds = compile_case(family, nominal_row, z_start, solver)
                     compile_s += seconds
-                    queue = _CaseQueue(run, z_start, workers)
-                    for later in todo:
-                        queue.submit(later, batch_rows(later)[1][: min(batch, n_cases - later * batch)])
-                t = time.perf_counter()
                 if runner == "vmap":
-                    arrays = {k2: v[:k] for k2, v in _flatten_result(gather(run(padded, z0))).items()}
+                    arrays = {
+                        k: v[: rows.shape[0]] for k, v in flatten_result(gather(run(padded, z0))).items()
+                    }
                 else:
+                    if queue is None:  # every case of this process's share is queued at once
+                        queue = CaseQueue(run, z_start, workers)
+                        for later in mine:
+                            queue.submit(later, batch_rows(later)[1][: store.size(later)])
                     arrays = queue.collect(b)
-                arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
-                solve_s += time.perf_counter() - t
-                arrays["values"] = rows
-                if write:
-                    _write_atomic(folder / f"batch_{b:05d}.npz", arrays)
-                    with open(folder / "computed.log", "a") as log:
-                        log.write(f"{b}\n")
-                results[b] = arrays
-                computed.append(b)
-                done += k
-                if progress:
-                    _progress(done, n_cases, started, done - done_before)
+                finish(b, rows, arrays)
         finally:
             if queue is not None:
                 queue.close()
+        if fetched is not None:
+            fetched.result()
+        elif exchange is not None:  # the other processes gather every batch they did not solve
+            for b in range(len(store.results)):
+                if store.results[b] is None:
+                    store.results[b] = exchange.fetch(b)
+        solve_s = time.perf_counter() - started
+
+    results = store.results
 
     merged = {k2: np.concatenate([r[k2] for r in results]) for k2 in results[0]}
     table = case_table(names, cases, merged)
@@ -450,17 +408,17 @@ def sweep(
         status_codes=merged["status"].astype(int),
         nominal=nominal_record,
         key=key,
-        computed_batches=tuple(computed),
+        computed_batches=tuple(todo),
         files=(),
         compile_s=compile_s,
         solve_s=solve_s,
         runner=runner,
         batch=batch,
-        cases_solved=done - done_before,
+        cases_solved=sum(store.size(b) for b in todo),
     )
     if out is not None and jax.process_index() == 0:
         path = Path(out) / f"{stem}_{'_'.join(names)}"
-        files = write_tables(result, path, _write_atomic)
+        files = write_tables(result, path, write_atomic)
         if figures:
             from ._figures import sweep_figures
 
