@@ -67,6 +67,11 @@ def _fingerprint(obj, out: list, const: bool, seen: dict) -> None:
         return
     if isinstance(obj, jax.core.Tracer):
         raise _Untrusted("traced value")
+    if isinstance(obj, jax.Array) and not const:  # its shape alone: no copy (it may span processes)
+        out.append(("array", tuple(obj.shape), str(obj.dtype)))
+        return
+    if isinstance(obj, jax.Array) and not obj.is_fully_addressable:
+        raise _Untrusted("values on other processes")
     if isinstance(obj, np.ndarray | jax.Array | np.generic):
         arr = np.asarray(obj)
         token = ("array", arr.shape, str(arr.dtype))

@@ -24,7 +24,8 @@ _JOB = textwrap.dedent(
     import numpy as np
     import stagejax.sweeps as sw
 
-    coordinator, processes, process, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+    coordinator, out, runner = sys.argv[1], sys.argv[4], sys.argv[5]
+    processes, process = int(sys.argv[2]), int(sys.argv[3])
     sw.initialize_distributed(coordinator, processes, process, timeout_s=120)  # before any JAX work
 
     import equinox as eqx
@@ -39,7 +40,7 @@ _JOB = textwrap.dedent(
 
     family = sw.FunctionFamily(build, (("g", B.G),))
     # 7 cases in batches of 2: 4 batches, the last one short; each process takes two.
-    r = sw.sweep(family, {"g": np.linspace(9.0, 11.0, 7)}, batch=2, out=out, workers=1,
+    r = sw.sweep(family, {"g": np.linspace(9.0, 11.0, 7)}, batch=2, out=out, workers=1, runner=runner,
                  progress=False, figures=False)
     np.savez(f"{out}/result_{processes}_{process}.npz", z=r.z, status=r.status_codes,
              objective=r.table["objective"], cycles=r.table["cycles"], derivative=r.table["dobjective_dg"],
@@ -55,10 +56,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start(script, processes, process, out, port):
+def _start(script, processes, process, out, port, runner):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     return subprocess.Popen(
-        [sys.executable, str(script), f"127.0.0.1:{port}", str(processes), str(process), str(out)],
+        [sys.executable, str(script), f"127.0.0.1:{port}", str(processes), str(process), str(out), runner],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -66,9 +67,9 @@ def _start(script, processes, process, out, port):
     )
 
 
-def _job(script, processes, out):
+def _job(script, processes, out, runner="auto"):
     port = _free_port()
-    procs = [_start(script, processes, p, out, port) for p in range(processes)]
+    procs = [_start(script, processes, p, out, port, runner) for p in range(processes)]
     for p in procs:
         _, err = p.communicate(timeout=900)
         assert p.returncode == 0, err[-3000:]
@@ -108,6 +109,24 @@ def test_process_zero_writes_every_batch_once_and_a_rerun_resumes(runs):
     for r in again:  # the rerun solves nothing and returns the same table on both processes
         assert r["computed"].size == 0
         np.testing.assert_array_equal(r["z"], two[0]["z"])
+
+
+def test_vmap_runner_shards_each_batch_over_both_processes(tmp_path):
+    # The vmap runner: every batch is one vmapped solve sharded over the devices of both processes
+    # (one each), gathered on both with gloo; the partitioned program agrees with one process's to
+    # round-off (as the two-device sharding of tests/test_sweeps.py).
+    script = tmp_path / "job.py"
+    script.write_text(_JOB)
+    (tmp_path / "two").mkdir()
+    (one,) = _job(script, 1, tmp_path, "vmap")
+    two = _job(script, 2, tmp_path / "two", "vmap")
+    assert str(one["runner"]) == "vmap" and all(str(r["runner"]) == "vmap" for r in two)
+    for r in two:
+        np.testing.assert_array_equal(r["status"], one["status"])
+        np.testing.assert_array_equal(r["cycles"], one["cycles"])
+        np.testing.assert_allclose(r["objective"], one["objective"], rtol=1e-12)
+        np.testing.assert_allclose(r["z"], one["z"], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(two[0]["z"], two[1]["z"])  # the same gathered table on both
 
 
 def test_unreachable_coordinator_is_named_within_the_timeout():

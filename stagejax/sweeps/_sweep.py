@@ -296,9 +296,10 @@ def sweep(
             raise ValueError(f"sweep(warm_start=...) must have shape ({n},); got {z_start.shape}.")
     n_cases = cases.shape[0]
     store = Store(folder, write, n_cases, batch, progress and jax.process_index() == 0)
-    # Several processes (jax.distributed) with the threads runner deal the batches out between them
-    # (stagejax/sweeps/_distributed.py); process 0 reads the checkpoints and tells the others what is left.
-    exchange = Exchange(key) if runner == "threads" and jax.process_count() > 1 else None
+    # In a job of several processes (jax.distributed, stagejax/sweeps/_distributed.py) process 0 reads the
+    # checkpoints and tells the others what is left; the threads runner deals the batches out between the
+    # processes, the vmap runner shards every batch over all of them.
+    exchange = Exchange(key) if jax.process_count() > 1 else None
     if exchange is None or exchange.lead:
         todo = store.load()
     if exchange is not None:
@@ -310,7 +311,7 @@ def sweep(
             for b, arrays in enumerate(store.results):
                 if arrays is not None:
                     exchange.publish(b, arrays)
-    mine = todo if exchange is None else exchange.mine(todo)
+    mine = exchange.mine(todo) if exchange is not None and runner == "threads" else todo
 
     def batch_rows(b):
         rows = cases[b * batch : (b + 1) * batch]
@@ -321,7 +322,7 @@ def sweep(
     def finish(b, rows, arrays):
         arrays["sensitivities"] = arrays["sensitivities"][:, columns_of]
         arrays["values"] = rows
-        if exchange is not None:
+        if exchange is not None and runner == "threads":
             exchange.publish(b, arrays)
         store.put(b, arrays)
 
@@ -334,7 +335,7 @@ def sweep(
             template = np.tile(nominal_row, (batch, 1)), np.zeros((batch, n))
             pending = pool.submit(compile_batch, family, *template, solver, shard=shard)
         run, queue, compile_s = None, None, 0.0
-        if exchange is not None and not exchange.lead and mine:
+        if exchange is not None and not exchange.lead and mine and runner == "threads":
             # While process 0 solves the nominal case (only the start's shape enters the program).
             run, compile_s = compile_case(family, nominal_row, np.zeros(n), solver)
 
