@@ -50,6 +50,7 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
+import numpy as np
 
 from ._fingerprint import fingerprint
 
@@ -401,7 +402,11 @@ def compile_program(
     if key is not None and key in _memory:
         _memory.move_to_end(key)
         return _record(_memory[key].with_source("memory"))
-    leaves = [jax.numpy.asarray(leaf) for leaf in leaves]
+    # Host arrays to the device in one call: jnp.asarray would convert them one by one, each through an
+    # eagerly compiled conversion the first time a shape is met.
+    host = [i for i, leaf in enumerate(leaves) if not isinstance(leaf, jax.Array)]
+    for i, leaf in zip(host, jax.device_put([np.asarray(leaves[i]) for i in host]), strict=True):
+        leaves[i] = leaf
 
     t = time.perf_counter()
     path = None
