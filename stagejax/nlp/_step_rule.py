@@ -35,7 +35,10 @@ def first_trial(opts: ESGRA, s: State, lb, ub):
         return move(s.z, -gp.direction, alpha, t_max, j, bound_j, lb, ub)
 
     decrease_rate = -gp.slope
-    first = opts.first_step_fraction * jnp.maximum(jnp.abs(s.f), jnp.finfo(s.z.dtype).eps) / decrease_rate
+    # |f| sets the scale of the first step; at f = 0 (or within round-off of it) there is none, and the
+    # problem's own unit (ESGRA expects magnitudes of order 1) stands in for it.
+    f_scale = jnp.where(jnp.abs(s.f) > jnp.finfo(s.z.dtype).eps, jnp.abs(s.f), 1.0)
+    first = opts.first_step_fraction * f_scale / decrease_rate
     alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
     alpha = jnp.where(gp.newton, 1.0, alpha)
     alpha = jnp.where(gp.fallback, jnp.where(gp.fallback_step > 0, gp.fallback_step, first), alpha)
