@@ -145,3 +145,19 @@ def test_unreachable_coordinator_is_named_within_the_timeout():
         initialize_distributed("localhost", 2, 0)
     with pytest.raises(ValueError, match="process_id"):
         initialize_distributed("127.0.0.1:1234", 2, 2)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--num-processes", "2"], "needs --coordinator HOST:PORT"),
+        (["--coordinator", "nohost", "--num-processes", "2"], "expected HOST:PORT"),
+        (["--coordinator", "127.0.0.1:12355", "--num-processes", "2", "--process-id", "2"], "process_id=2"),
+    ],
+)
+def test_command_line_refuses_a_bad_job(extra, message, capsys):
+    from stagejax import cli
+
+    code = cli.main(["sweep", "vlm1", "--grid", "r2=0.13", *extra])
+    assert code == 2
+    assert message in capsys.readouterr().err
