@@ -27,6 +27,7 @@ _JOB = textwrap.dedent(
     coordinator, out, runner = sys.argv[1], sys.argv[4], sys.argv[5]
     processes, process = int(sys.argv[2]), int(sys.argv[3])
     sw.initialize_distributed(coordinator, processes, process, timeout_s=120)  # before any JAX work
+    sw.initialize_distributed(coordinator, processes, process)  # a second call: already in the job
 
     import equinox as eqx
     import jax

@@ -57,6 +57,13 @@ def initialize_distributed(
         raise ValueError(f"timeout_s={timeout_s!r} must be a positive integer (seconds).")
     if num_processes == 1:
         return
+    if _joined():  # jax.distributed.initialize was called already (by the caller, or a sweep before)
+        if (jax.process_count(), jax.process_index()) != (num_processes, process_id):
+            raise RuntimeError(
+                f"this process already belongs to a job as process {jax.process_index()} of "
+                f"{jax.process_count()}, not {process_id} of {num_processes}."
+            )
+        return
     host, port = match.group(1).strip("[]"), int(match.group(2))
     # XLA ends the process without a Python error when it cannot reach the coordinator or bind its port,
     # so both are checked here first, where the message can name the address.
@@ -115,6 +122,12 @@ def _wait_for_coordinator(host, port, coordinator, process_id, num_processes, ti
                     "check the host name and the port, and that the port is open; --timeout sets the wait."
                 ) from err
             time.sleep(0.25)
+
+
+def _joined() -> bool:
+    from jax._src import distributed
+
+    return getattr(distributed.global_state, "client", None) is not None
 
 
 def _client():
