@@ -30,10 +30,15 @@ def write_atomic(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     os.replace(tmp, path)
 
 
+def read_arrays(source) -> dict[str, np.ndarray]:
+    """The arrays of an NPZ file (a path or a file object), read into memory."""
+    with np.load(source) as f:
+        return {k: f[k] for k in f.files}
+
+
 def load(path: Path) -> dict[str, np.ndarray] | None:
     try:
-        with np.load(path) as f:
-            return {k: f[k] for k in f.files}
+        return read_arrays(path)
     except (OSError, ValueError, EOFError):
         return None  # absent or unreadable (e.g. truncated by a crash): recompute it
 

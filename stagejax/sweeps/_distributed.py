@@ -23,6 +23,8 @@ import time
 import jax
 import numpy as np
 
+from ._batches import read_arrays
+
 # A generous wait for another process's batch: a peer that dies is reported by the coordination
 # service's heartbeat long before this, which ends every process of the job.
 _WAIT_MS = 24 * 3600 * 1000
@@ -124,16 +126,20 @@ def _wait_for_coordinator(host, port, coordinator, process_id, num_processes, ti
             time.sleep(0.25)
 
 
-def _joined() -> bool:
+def _runtime_client():
+    """jax.distributed's client, or None before `jax.distributed.initialize` (JAX exposes no public
+    handle to it)."""
     from jax._src import distributed
 
-    return getattr(distributed.global_state, "client", None) is not None
+    return getattr(distributed.global_state, "client", None)
+
+
+def _joined() -> bool:
+    return _runtime_client() is not None
 
 
 def _client():
-    from jax._src import distributed  # the runtime's client: JAX exposes no public handle to it
-
-    client = getattr(distributed.global_state, "client", None)
+    client = _runtime_client()
     if client is None:
         raise RuntimeError(
             "a sweep over several processes needs jax.distributed to be initialized "
@@ -149,8 +155,7 @@ def _pack(arrays) -> bytes:
 
 
 def _unpack(data: bytes) -> dict[str, np.ndarray]:
-    with np.load(io.BytesIO(data)) as f:
-        return {k: f[k] for k in f.files}
+    return read_arrays(io.BytesIO(data))
 
 
 class Exchange:

@@ -358,7 +358,8 @@ def sweep(
         z0 = np.tile(z_start, (batch, 1))
         if exchange is not None and exchange.lead:
             # Process 0 writes the others' batches as they arrive, while its threads solve its own.
-            others = [b for b in todo if b not in set(mine)]
+            own = set(mine)
+            others = [b for b in todo if b not in own]
             fetched = pool.submit(lambda: [store.put(b, exchange.fetch(b)) for b in others])
         try:
             for b in mine:
