@@ -361,9 +361,11 @@ def sweep(
             own = set(mine)
             others = [b for b in todo if b not in own]
             fetched = pool.submit(lambda: [store.put(b, exchange.fetch(b)) for b in others])
+        waited = 0.0  # for the batch program: not solve time
         try:
             for b in mine:
                 rows, padded = batch_rows(b)
+                t = time.perf_counter()
                 if run is None and runner == "vmap":
                     run, seconds = pending.result()
                     compile_s += seconds
@@ -371,6 +373,7 @@ def sweep(
                     # The nominal solve's program (in memory by now, with that warm start).
                     run, seconds = compile_case(family, nominal_row, z_start, solver)
                     compile_s += seconds
+                waited += time.perf_counter() - t
                 if runner == "vmap":
                     arrays = {
                         k: v[: rows.shape[0]] for k, v in flatten_result(gather(run(padded, z0))).items()
@@ -391,7 +394,7 @@ def sweep(
             for b in range(len(store.results)):
                 if store.results[b] is None:
                     store.results[b] = exchange.fetch(b)
-        solve_s = time.perf_counter() - started
+        solve_s = time.perf_counter() - started - waited
 
     results = store.results
 
