@@ -135,16 +135,17 @@ def cycle_end(fn: Augmented, opts: ESGRA, lb, ub, s: State, c: Cycle, a: Attempt
     f = fn.objective(z)
     # The accepted restoration ended with the Jacobian at z and its factorisation; a rejected cycle keeps
     # the old gradient phase (below), so only an accepted one needs the new.
+    # A direction along which no step was accepted is not yet a failure: the cycle is retried once from
+    # the same point along the projected gradient (`fallback`); only when that fails too does the solve stop.
+    retry = ~accepted & ~s.initial & ~gp.fallback & (opts.fallback is not None)
+    # The choice between the two is the branch's alone (a select after it would pass over the Jacobian
+    # again); a case of a batch that is accepted but masked by `compute` keeps gp, as retry is False for it.
     new_gp = branch(
         opts.batch_axis,
         accepted & compute,
         lambda: gradient_phase(fn, opts, z, a.jac, a.factor, lb, ub, gp),
-        lambda: gp,
+        lambda: select(retry, fallback(opts, gp), gp),
     )
-    # A direction along which no step was accepted is not yet a failure: the cycle is retried once from
-    # the same point along the projected gradient (`fallback`); only when that fails too does the solve stop.
-    retry = ~accepted & ~s.initial & ~gp.fallback & (opts.fallback is not None)
-    new_gp = select(accepted, new_gp, select(retry, fallback(opts, gp), gp))
 
     cycle = s.cycle + (accepted & ~s.initial).astype(s.cycle.dtype)
     finite = jnp.isfinite(f) & finite_gradient(new_gp)

@@ -237,13 +237,20 @@ class ESGRA(eqx.Module):
         """
         c = cycle(self, lb, ub, state)
 
+        gp = state.gradient
+
         def attempt(a):
             probe = a.tries < c.probes
-            start = attempt_restoration(state, c, a)
-            rs = restore(fn, self, lb, ub, start, c.max_steps, c.stall_ratio, probe)
+            # The restoration borrows the cycle's Jacobian and takes the last restoration's (no longer
+            # needed) as the buffer for its own.
+            start = eqx.tree_at(lambda r: r.jac, attempt_restoration(state, c, a), a.jac)
+            rs = restore(fn, self, lb, ub, start, c.max_steps, c.stall_ratio, probe, borrowed=gp.jac)
             return attempt_end(fn, self, state, c, a, rs)
 
-        a = lax.while_loop(lambda a: more_attempts(a, c), attempt, first_attempt(state, c))
+        # The attempts' Jacobian is the last restoration's; it is read only after a restoration that
+        # re-linearised (an accepted trial), so it starts as an empty buffer rather than a copy of gp.jac.
+        first = eqx.tree_at(lambda a: a.jac, first_attempt(state, c), jnp.zeros_like(gp.jac))
+        a = lax.while_loop(lambda a: more_attempts(a, c), attempt, first)
         return cycle_end(fn, self, lb, ub, state, c, a)
 
     def terminate(self, state: State):

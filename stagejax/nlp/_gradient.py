@@ -33,7 +33,7 @@ def gradient_phase(fn: Augmented, opts: ESGRA, z, jac, factor0, lb, ub, previous
     lo, hi = at_bounds(z, lb, ub, fn.n)
     free0 = ~(lo | hi)
     lam0 = -factor0.solve(jac @ (grad * free0))
-    r0 = grad + jac.T @ lam0
+    r0 = grad + lam0 @ jac
 
     inward = ((lo & (r0 < 0)) | (hi & (r0 > 0))) & ~(lo & hi)
     score = jnp.where(inward, r0**2, 0.0)
@@ -42,7 +42,7 @@ def gradient_phase(fn: Augmented, opts: ESGRA, z, jac, factor0, lb, ub, previous
     free1 = free0.at[j].set(True)
     factor1, lam1 = factor0.add_column_solve(jac[:, j], jac @ (grad * free1))
     lam1 = -lam1
-    r1 = grad + jac.T @ lam1
+    r1 = grad + lam1 @ jac
     released = wanted & jnp.where(lo[j], r1[j] < 0, r1[j] > 0)
 
     factor, free, lam, r = select(released, (factor1, free1, lam1, r1), (factor0, free0, lam0, r0))

@@ -236,8 +236,10 @@ class StructuredFactor(eqx.Module):
         return y[:, 0] if vector else y
 
 
-def structured_gram(a, structure: GramStructure, ridge) -> StructuredFactor:
-    """Factor A A^T + ridge I (a: (m, N), rows already scaled, held columns already zeroed).
+def structured_gram(a, structure: GramStructure, ridge, row_scale=None, col_mask=None) -> StructuredFactor:
+    """Factor A A^T + ridge I, A = diag(row_scale) a diag(col_mask) (a: (m, N); row_scale: (m,), default
+    ones; col_mask: (N,) bool, default all True), applying the scale and the mask only to the entries it
+    gathers.
 
     `structure.border_rows` must list every row outside `structure.banded_rows` (the solver appends
     the inequality rows to it).
@@ -247,9 +249,13 @@ def structured_gram(a, structure: GramStructure, ridge) -> StructuredFactor:
     rows = structure.banded_rows
     nb, b = rows.shape
     flat = rows.reshape(-1)
+    row_scale = jnp.ones((m,), dtype) if row_scale is None else row_scale
+    col_scale = jnp.ones((N,), dtype) if col_mask is None else col_mask.astype(dtype)
 
-    def take(r, c):  # a[r, c] with the padding indices (row m, column N) reading zeros
-        return a.at[r, c].get(mode="fill", fill_value=0)
+    def take(r, c):  # A[r, c] with the padding indices (row m, column N) reading zeros
+        rs = row_scale.at[r].get(mode="fill", fill_value=0)
+        cs = col_scale.at[c].get(mode="fill", fill_value=0)
+        return a.at[r, c].get(mode="fill", fill_value=0) * rs * cs
 
     pad = (flat == m).astype(dtype)
     cols = structure.global_cols
@@ -268,7 +274,7 @@ def structured_gram(a, structure: GramStructure, ridge) -> StructuredFactor:
     c_chol = cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
     border = structure.border_rows
     r2 = border.shape[0]
-    a2 = a[border]
+    a2 = a[border] * row_scale[border][:, None] * col_scale[None, :]
     # Banded and border rows share only the border's columns (slack columns are the border's alone).
     shared = structure.border_cols
     m12 = take(flat[:, None], shared[None, :]) @ a2[:, shared].T

@@ -38,11 +38,12 @@ class AbstractGram(eqx.Module):
         """
 
     @abc.abstractmethod
-    def init(self, af: Array, scale: Array, ridge, structure: GramStructure | None) -> PyTree:
+    def init(self, jac: Array, free: Array, scale: Array, ridge, structure: GramStructure | None) -> PyTree:
         """The factorisation of M.
 
         Arguments:
-            af: (m, N) the Jacobian with the held columns zeroed.
+            jac: (m, N) the Jacobian A.
+            free: (N,) mask of the free columns (A_F: the held columns zeroed).
             scale: (m,) the diagonal of D.
             ridge: the ridge added to the unit diagonal.
             structure: what `structure` returned.
@@ -93,7 +94,8 @@ class DenseGram(AbstractGram):
     def structure(self, nlp: NLP, num_eq: int, num_ineq: int) -> GramStructure | None:
         return None
 
-    def init(self, af, scale, ridge, structure=None) -> _DenseFactor:
+    def init(self, jac, free, scale, ridge, structure=None) -> _DenseFactor:
+        af = jac * free[None, :]
         gram = af @ af.T
         scaled = scale[:, None] * gram * scale[None, :]
         eye = jnp.eye(af.shape[0], dtype=af.dtype)
@@ -115,14 +117,15 @@ class StructuredGram(AbstractGram):
             return None
         return augment(nlp.structure, num_eq, num_ineq)
 
-    def init(self, af, scale, ridge, structure):
-        scaled_jac = scale[:, None] * af
-
+    def init(self, jac, free, scale, ridge, structure):
         def finite(f):
             parts = (f.Li, f.c_chol, f.s_chol)
             return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in parts]))
 
-        return _with_ridge_retry(lambda r: structured_gram(scaled_jac, structure, r), finite, ridge)
+        # The scaling and the mask apply to the blocks as they are gathered: no scaled m x N copy.
+        return _with_ridge_retry(
+            lambda r: structured_gram(jac, structure, r, row_scale=scale, col_mask=free), finite, ridge
+        )
 
     def compute(self, state, b):
         return state.solve(b)
@@ -179,11 +182,11 @@ def factorize(jac, free, ridge, gram: AbstractGram, structure: GramStructure | N
     if m == 0:
         e = jnp.zeros((0,), dtype)
         return GramFactor(DenseGram(), _DenseFactor(jnp.zeros((0, 0), dtype)), e, e, e, jnp.ones((), dtype))
-    af = jac * free[None, :]
-    diag = jnp.sum(af * af, axis=1)
+    # One pass over the Jacobian, fused into the reduction (no masked copy of it).
+    diag = jnp.sum(jac * jac * free[None, :].astype(dtype), axis=1)
     # A row whose free columns are all zero (every variable in it held) keeps scale 1 and then only the
     # ridge on its diagonal: its correction is irrelevant since A_F^T sigma has no entry from that row.
     scale = jnp.where(diag > 0, 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0)), 1.0)
-    base = gram.init(af, scale, ridge, structure)
+    base = gram.init(jac, free, scale, ridge, structure)
     zero = jnp.zeros((m,), dtype)
     return GramFactor(gram, base, scale, zero, zero, jnp.ones((), dtype))

@@ -125,16 +125,19 @@ def relinearise(fn: Augmented, opts: ESGRA, lb, ub, s: Restoration):
     return jac, factorize(jac, free, opts.ridge, fn.gram, fn.structure)
 
 
-def iteration(opts: ESGRA, lb, ub, s: Restoration, relinearised, compute=True) -> Iteration:
+def iteration(opts: ESGRA, lb, ub, s: Restoration, relinearised, compute=True, transposed=None) -> Iteration:
     """The correction dz = -A_F^T (A_F A_F^T)^{-1} g at s.z with s's linearisation (none in the iteration
     that only evaluates g: the first, and every step-rule probe); `compute` masks the cases that start an
-    iteration now (a batched solve computes the correction only when some case needs it)."""
+    iteration now (a batched solve computes the correction only when some case needs it). `transposed(y)`
+    computes A^T y (default: with s.jac)."""
     finishing = _finishing(opts, s)
     stepping = s.evaluated & ~finishing
     lo, hi = at_bounds(s.z, lb, ub)
+    # A^T y written as y^T A: XLA's CPU backend would copy a transposed m x N operand first.
+    transposed = (lambda y: y @ s.jac) if transposed is None else transposed
 
     def correction():
-        return -(s.jac.T @ s.factor.solve(s.g)) * s.free
+        return -transposed(s.factor.solve(s.g)) * s.free
 
     dz = branch(opts.batch_axis, stepping & compute, correction, lambda: jnp.zeros_like(s.z))
     block = s.free & ((lo & (dz < 0)) | (hi & (dz > 0)))
@@ -225,7 +228,9 @@ def iteration_end(opts: ESGRA, s: Restoration, it: Iteration, max_steps, stall_r
     )
 
 
-def restore(fn: Augmented, opts: ESGRA, lb, ub, start: Restoration, max_steps, stall_ratio, probe):
+def restore(
+    fn: Augmented, opts: ESGRA, lb, ub, start: Restoration, max_steps, stall_ratio, probe, borrowed=None
+):
     """Drive P = |g|^2 below eps_P by corrections dz = -beta A_F^T (A_F A_F^T)^{-1} g, from `start`
     (`restoration_start`).
 
@@ -237,6 +242,11 @@ def restore(fn: Augmented, opts: ESGRA, lb, ub, start: Restoration, max_steps, s
     `max_steps` iterations. A restoration that succeeds ends with the Jacobian evaluated at its final point
     and factorised over the variables not at a bound there, which the next gradient phase uses. With
     `probe` it stops after its first evaluation of g.
+
+    With `borrowed` (the Jacobian of the caller's linearisation, which `start.factor` factorises),
+    `start.jac` is only a buffer of the same shape for the restoration's own Jacobian: until the restoration
+    first re-linearises, its corrections read `borrowed`. The caller's Jacobian is then not copied into the
+    loop's state at every restoration (an m x N copy, as costly as the correction itself).
     """
 
     def body(s: Restoration) -> Restoration:
@@ -245,7 +255,14 @@ def restore(fn: Augmented, opts: ESGRA, lb, ub, start: Restoration, max_steps, s
             opts.batch_axis, now, lambda: relinearise(fn, opts, lb, ub, s), lambda: (s.jac, s.factor)
         )
         s = eqx.tree_at(lambda r: (r.jac, r.factor), s, (jac, factor))
-        it = iteration(opts, lb, ub, s, now)
+        transposed = None
+        if borrowed is not None:
+            own = s.jacobian_evaluations + now.astype(s.jacobian_evaluations.dtype) > 0
+
+            def transposed(y):
+                return lax.cond(own, lambda: y @ s.jac, lambda: y @ borrowed)
+
+        it = iteration(opts, lb, ub, s, now, transposed=transposed)
 
         def trial(it):
             k, beta, y = trial_point(lb, ub, s, it)
