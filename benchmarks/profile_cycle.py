@@ -5,14 +5,17 @@ Each kernel is compiled on its own (AOT) and timed warm (median of --repeats cal
 * eq: one evaluation of the equality constraints (defects, continuity, boundary conditions);
 * ineq: one evaluation of the inequalities;
 * gradient: jax.grad of the objective;
-* eq_jac: one structured Jacobian (coloured forward mode for the defects plus the boundary rows);
+* eq_jac, ineq_jac: the NLP's dense Jacobians (coloured forward mode for the defects plus the boundary
+  rows), for reference;
+* jacobian: the slack-augmented Jacobian as ESGRA evaluates it (with a Gram structure: its blocks, read
+  from the NLP's `jac_entries` without the dense array);
 * factorize: ESGRA's factorisation of the Jacobi-scaled A_F A_F^T (A: the slack-augmented Jacobian,
   m x (n + m_i)), by the Jacobian's block structure (stagejax.nlp._gram) or, with --dense, densely
   (Gram product and Cholesky); both are printed, the one the solve uses is modelled;
 * solve: one solve with that factorisation.
 
 Then one solve gives the counts (Solution.iterations, restoration_steps, jacobian_evaluations), and the
-estimate is: Jacobian evaluations x (eq_jac + ineq_jac + factorize) + restoration steps x
+estimate is: Jacobian evaluations x (jacobian + factorize) + restoration steps x
 (eq + ineq + solve) + cycles x (gradient + 4 solves), next to the measured warm solve time; the
 difference is what the estimate does not model (the trial steps' objective and constraint evaluations of
 the step-size rule, the bound bookkeeping, the while-loop overhead).
@@ -71,6 +74,7 @@ def kernels(tp, z, repeats):
         "gradient": (lambda tp, z: jax.grad(tp.objective)(z), (tp, z)),
         "eq_jac": (lambda tp, z: tp.eq_jac(z), (tp, z)),
         "ineq_jac": (lambda tp, z: tp.ineq_jac(z), (tp, z)),
+        "jacobian": (lambda tp, za: Augmented(tp.nlp, n, me, mi, za.dtype).jacobian(za), (tp, za)),
         "factorize_structured": (
             lambda A, f: factorize(A, f, 1e-14, StructuredGram(), fn.structure),
             (A, free),
@@ -129,7 +133,7 @@ def main(argv=None):
     kind = "dense" if args.dense or "solve_structured" not in t else "structured"
     factorize, solve = t[f"factorize_{kind}"], t[f"solve_{kind}"]
     parts = {
-        f"Jacobian + factorisation ({kind})": jac * (t["eq_jac"] + t["ineq_jac"] + factorize),
+        f"Jacobian + factorisation ({kind})": jac * (t["jacobian"] + factorize),
         "restoration corrections": rest * (t["eq"] + t["ineq"] + solve),
         "gradient phase (grad f, 4 solves)": rec["cycles"] * (t["gradient"] + 4 * solve),
     }

@@ -1,7 +1,8 @@
 """The structured factorisation of A A^T (stagejax.nlp._gram) against the dense Cholesky and numpy.
 
 References: numpy's dense solve of the same matrix, ESGRA's dense factorisation; the structure builder must
-refuse a pattern that is not block tridiagonal.
+refuse a pattern that is not block tridiagonal. The Jacobian's blocks (stagejax.nlp._jacobian), which the
+solver holds instead of the dense array, against the dense Jacobian and numpy's products.
 """
 
 import jax
@@ -13,6 +14,15 @@ from stagejax.nlp import ESGRA, minimize
 from stagejax.nlp._augmented import Augmented
 from stagejax.nlp._gram import gram_structure, structured_gram
 from stagejax.nlp._gram_solver import DenseGram, StructuredGram, factorize
+from stagejax.nlp._jacobian import (
+    BlockJacobian,
+    column,
+    dense,
+    free_row_norms,
+    gather_blocks,
+    matvec,
+    rmatvec,
+)
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
 from stagejax.transcription import transcribe
 
@@ -23,7 +33,7 @@ def vlm1_jacobian(request):
     z0 = tp.guess()
     fn = Augmented(tp.nlp, z0.shape[0], tp.num_eq, tp.num_ineq, z0.dtype)
     z = jnp.concatenate([z0, jnp.maximum(-fn.ineq(z0), 0.0)])
-    return fn, jax.jit(fn.jacobian)(z)
+    return fn, jax.jit(fn.dense_jacobian)(z)
 
 
 def test_transcriptions_supply_a_structure(vlm1_jacobian):
@@ -72,6 +82,46 @@ def test_structured_solves_match_dense(vlm1_jacobian):
     # M1 is nearly singular at the guess (condition ~1e14), so the solutions are compared by residual.
     for sol in (u, u_dense):
         assert np.linalg.norm(M1 @ np.asarray(sol) - b[:, 0]) <= 1e-9 * np.linalg.norm(b[:, 0])
+
+
+def test_block_jacobian_holds_every_entry_and_its_products_match_numpy(vlm1_jacobian):
+    fn, jac = vlm1_jacobian
+    blocks = gather_blocks(jac, fn.structure)
+    assert isinstance(blocks, BlockJacobian)
+    a = np.asarray(jac)
+    # Every nonzero of the Jacobian lies in the blocks: put back together they are the Jacobian exactly.
+    np.testing.assert_array_equal(np.asarray(dense(blocks)), a)
+    # ... and they are a part of it: on this 4-segment mesh the border rows, held whole, are most of the
+    # blocks (28 % of the dense entries); the share falls with the mesh (7 % at 20 segments).
+    held = sum(x.size for x in (blocks.own, blocks.prev, blocks.glob, blocks.border))
+    assert held < 0.4 * a.size, (held, a.size)
+    rng = np.random.default_rng(1)
+    m, N = a.shape
+    v, y = rng.standard_normal((N, 3)), rng.standard_normal((m, 3))
+    scale = np.abs(a).max()
+    # Sums of at most N products of O(scale) terms: round-off well below 1e-12 of scale * |v|.
+    np.testing.assert_allclose(
+        np.asarray(matvec(blocks, jnp.asarray(v))), a @ v, rtol=0, atol=1e-12 * scale * N
+    )
+    np.testing.assert_allclose(
+        np.asarray(rmatvec(blocks, jnp.asarray(y))), a.T @ y, rtol=0, atol=1e-12 * scale * m
+    )
+    np.testing.assert_allclose(
+        np.asarray(rmatvec(blocks, jnp.asarray(y[:, 0]))), a.T @ y[:, 0], rtol=0, atol=1e-12 * scale * m
+    )
+    for j in (0, 40, N - 1):
+        np.testing.assert_array_equal(np.asarray(column(blocks, j)), a[:, j])
+    free = jnp.ones(N, bool).at[jnp.array([3, 40, N - 1])].set(False)
+    np.testing.assert_allclose(
+        np.asarray(free_row_norms(blocks, free)), (a * np.asarray(free)) ** 2 @ np.ones(N), rtol=1e-13
+    )
+    # The factorisation from the blocks is the one from the dense Jacobian, to round-off.
+    b = jnp.asarray(rng.standard_normal(m))
+    from_blocks = factorize(blocks, free, 1e-14, StructuredGram(), fn.structure).solve(b)
+    from_dense = factorize(jac, free, 1e-14, StructuredGram(), fn.structure).solve(b)
+    np.testing.assert_allclose(
+        np.asarray(from_blocks), np.asarray(from_dense), rtol=0, atol=1e-9 * float(jnp.abs(from_dense).max())
+    )
 
 
 def test_non_tridiagonal_pattern_is_refused():

@@ -16,6 +16,8 @@ from helpers.reference_problems import free_guess, two_phase_problem
 import stagejax as sj
 from stagejax.nlp._augmented import Augmented
 from stagejax.nlp._gram_solver import DenseGram, StructuredGram, factorize
+from stagejax.nlp._jacobian import dense as blocks_to_dense
+from stagejax.nlp._jacobian import gather_blocks
 from stagejax.problem import Free, Phase, Problem
 from stagejax.scenarios.textbook import brachistochrone as B
 from stagejax.transcription import transcribe
@@ -120,12 +122,19 @@ def test_path_rows_sit_in_the_gram_band_and_the_structured_solve_is_exact(linked
     assert set(range(first, first + tp.path.num_ineq)) <= banded
     assert {tp.num_eq, tp.num_eq + 1} <= set(np.asarray(fn.structure.border_rows).tolist())
     za = jnp.concatenate([z, jnp.maximum(-fn.ineq(z), 0.0) + 0.1])
-    jac = jax.jit(fn.jacobian)(za)
+    a_dense = jax.jit(fn.dense_jacobian)(za)
+    jac = jax.jit(fn.jacobian)(za)  # the blocks that the solver holds
+    # The blocks hold every nonzero of the Jacobian, path rows and their slacks included: put back
+    # together they are the dense Jacobian exactly (a missed entry would be missing whole); the solver's
+    # own program computes the same entries to round-off.
+    exact = blocks_to_dense(gather_blocks(a_dense, fn.structure))
+    np.testing.assert_array_equal(np.asarray(exact), np.asarray(a_dense))
+    np.testing.assert_allclose(np.asarray(blocks_to_dense(jac)), np.asarray(a_dense), rtol=1e-12, atol=1e-15)
     free = jnp.ones(jac.shape[1], bool)
     structured = factorize(jac, free, 1e-14, StructuredGram(), fn.structure)
-    dense_factor = factorize(jac, free, 1e-14, DenseGram())
+    dense_factor = factorize(a_dense, free, 1e-14, DenseGram())
     scale = np.asarray(structured.scale)
-    a = np.asarray(jac)
+    a = np.asarray(a_dense)
     scaled = scale[:, None] * (a @ a.T) * scale[None, :] + 1e-14 * np.eye(a.shape[0])
     x = np.random.default_rng(0).standard_normal(a.shape[0])
     b = (scaled @ x) / scale

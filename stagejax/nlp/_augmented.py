@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 
 from ._gram_solver import AbstractGram, DenseGram, StructuredGram
+from ._jacobian import blocks_from_entries, gather_blocks
 from ._nlp import NLP
 
 __all__ = ["Augmented", "violation"]
@@ -51,6 +52,26 @@ class Augmented:
         return jax.grad(self.objective)(z)
 
     def jacobian(self, z):
+        """The Jacobian of `constraints` at z: a `BlockJacobian` when the Gram solver uses a block
+        structure (the entries it says may be nonzero), else dense (m, N)."""
+        if self.structure is None:
+            return self.dense_jacobian(z)
+        if self.nlp.jac_entries is None:
+            return gather_blocks(self.dense_jacobian(z), self.structure)
+        n, me, mi = self.n, self.me, self.mi
+        m, N = me + mi, n + mi
+        get = self.nlp.jac_entries(self.x_of(z))
+
+        def entry(r, c):
+            # Rows of (c, d) on the columns of x from the NLP; the slack block is the identity.
+            value = get(jnp.clip(r, 0, m - 1), jnp.clip(c, 0, n - 1)).astype(self.dtype)
+            slack = (r >= me) & (c >= n) & (c - n == r - me)
+            return jnp.where((r < m) & (c < n), value, jnp.where((r < m) & (c < N) & slack, 1.0, 0.0))
+
+        return blocks_from_entries(entry, self.structure, (m, N))
+
+    def dense_jacobian(self, z):
+        """The Jacobian of `constraints` at z, dense (m, N)."""
         x = self.x_of(z)
         n, me, mi = self.n, self.me, self.mi
         if me == 0:

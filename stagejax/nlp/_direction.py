@@ -12,22 +12,17 @@ import jax.numpy as jnp
 from jaxtyping import Array, PyTree
 
 from ._gram_solver import GramFactor
+from ._jacobian import BlockJacobian, matvec, rmatvec
 from ._state import GradientPhase
 
 __all__ = ["AbstractDirection", "FletcherReeves", "LBFGS", "ProjectedGradient", "Tangent"]
-
-
-def _transposed_product(y, jac):
-    """jac^T y for y of shape (m,) or (m, q), written as y^T jac: XLA's CPU backend copies a transposed
-    operand of a matrix product into the transposed layout first, a pass over the whole m x N Jacobian."""
-    return y @ jac if y.ndim == 1 else (y.T @ jac).T
 
 
 class Tangent(eqx.Module):
     """Projector onto the tangent space of the constraints over the free variables:
     v -> v_F - A_F^T (A_F A_F^T)^{-1} A_F v_F."""
 
-    jac: Array
+    jac: Array | BlockJacobian
     factor: GramFactor
     free: Array
 
@@ -35,7 +30,7 @@ class Tangent(eqx.Module):
         """The projection of v, of shape (N,) or (N, q)."""
         mask = self.free[:, None] if v.ndim == 2 else self.free
         fv = v * mask
-        return fv - mask * _transposed_product(self.factor.solve(self.jac @ fv), self.jac)
+        return fv - mask * rmatvec(self.jac, self.factor.solve(matvec(self.jac, fv)))
 
 
 class AbstractDirection(eqx.Module):
@@ -189,7 +184,7 @@ class LBFGS(AbstractDirection):
         # The new pair: the accepted step and the change of the Lagrangian gradient at this cycle's lambda,
         # both in the current tangent space: the metric acts on tangent directions only, and the
         # restoration's normal correction would otherwise pollute the curvature pairs.
-        raw_change = grad + lam @ jac - previous.objective_gradient - lam @ previous.jac
+        raw_change = grad + rmatvec(jac, lam) - previous.objective_gradient - rmatvec(previous.jac, lam)
         pair = tangent(jnp.stack([z - previous.point, raw_change], axis=1))
         step, change = pair[:, 0], pair[:, 1]
         sy = jnp.dot(step, change)

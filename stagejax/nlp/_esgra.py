@@ -31,6 +31,7 @@ from ._bounds import at_bounds
 from ._cycle import attempt_end, attempt_restoration, cycle, cycle_end, first_attempt, more_attempts
 from ._direction import LBFGS, AbstractDirection
 from ._gram_solver import AbstractGram, StructuredGram, factorize
+from ._jacobian import zero_jacobian, zeros_like
 from ._loop import AbstractLoop, Nested
 from ._restoration import restore
 from ._solution import History, Multipliers, Solution, Status
@@ -185,7 +186,7 @@ class ESGRA(eqx.Module):
         # compiled program holds one Jacobian fewer; the placeholder's jac and factor are never used.
         all_free = jnp.ones(z.shape, bool)
         zero = jnp.zeros((), z.dtype)
-        zero_jac = jnp.zeros((m, z.shape[0]), z.dtype)
+        zero_jac = zero_jacobian(fn.structure, (m, z.shape[0]), z.dtype)
         shapes = jax.eval_shape(lambda: factorize(zero_jac, all_free, self.ridge, fn.gram, fn.structure))
         placeholder = GradientPhase(
             jac=zero_jac,
@@ -249,7 +250,7 @@ class ESGRA(eqx.Module):
 
         # The attempts' Jacobian is the last restoration's; it is read only after a restoration that
         # re-linearised (an accepted trial), so it starts as an empty buffer rather than a copy of gp.jac.
-        first = eqx.tree_at(lambda a: a.jac, first_attempt(state, c), jnp.zeros_like(gp.jac))
+        first = eqx.tree_at(lambda a: a.jac, first_attempt(state, c), zeros_like(gp.jac))
         a = lax.while_loop(lambda a: more_attempts(a, c), attempt, first)
         return cycle_end(fn, self, lb, ub, state, c, a)
 

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from ._batch import select
 from ._bounds import at_bounds
 from ._direction import Tangent
+from ._jacobian import column, matvec, rmatvec
 from ._state import GradientPhase
 
 if TYPE_CHECKING:
@@ -32,17 +33,17 @@ def gradient_phase(fn: Augmented, opts: ESGRA, z, jac, factor0, lb, ub, previous
     grad = fn.gradient(z)
     lo, hi = at_bounds(z, lb, ub, fn.n)
     free0 = ~(lo | hi)
-    lam0 = -factor0.solve(jac @ (grad * free0))
-    r0 = grad + lam0 @ jac
+    lam0 = -factor0.solve(matvec(jac, grad * free0))
+    r0 = grad + rmatvec(jac, lam0)
 
     inward = ((lo & (r0 < 0)) | (hi & (r0 > 0))) & ~(lo & hi)
     score = jnp.where(inward, r0**2, 0.0)
     j = jnp.argmax(score)
     wanted = score[j] > opts.eps_q
     free1 = free0.at[j].set(True)
-    factor1, lam1 = factor0.add_column_solve(jac[:, j], jac @ (grad * free1))
+    factor1, lam1 = factor0.add_column_solve(column(jac, j), matvec(jac, grad * free1))
     lam1 = -lam1
-    r1 = grad + lam1 @ jac
+    r1 = grad + rmatvec(jac, lam1)
     released = wanted & jnp.where(lo[j], r1[j] < 0, r1[j] > 0)
 
     factor, free, lam, r = select(released, (factor1, free1, lam1, r1), (factor0, free0, lam0, r0))

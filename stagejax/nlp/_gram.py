@@ -237,33 +237,51 @@ class StructuredFactor(eqx.Module):
 
 
 def structured_gram(a, structure: GramStructure, ridge, row_scale=None, col_mask=None) -> StructuredFactor:
-    """Factor A A^T + ridge I, A = diag(row_scale) a diag(col_mask) (a: (m, N); row_scale: (m,), default
-    ones; col_mask: (N,) bool, default all True), applying the scale and the mask only to the entries it
-    gathers.
+    """Factor A A^T + ridge I, A = diag(row_scale) a diag(col_mask) (a: (m, N) dense; row_scale: (m,),
+    default ones; col_mask: (N,) bool, default all True).
 
     `structure.border_rows` must list every row outside `structure.banded_rows` (the solver appends
     the inequality rows to it).
     """
-    m, N = a.shape
-    dtype = a.dtype
+    rows, bc, cols = structure.banded_rows, structure.block_cols, structure.global_cols
+
+    def take(r, c):  # a[r, c] with the padding indices (row m, column N) reading zeros
+        return a.at[r, c].get(mode="fill", fill_value=0)
+
+    own = take(rows[:, :, None], bc[:, None, :])
+    prev = take(rows[1:, :, None], bc[:-1, None, :])
+    g1 = take(rows.reshape(-1)[:, None], cols[None, :])
+    return factor_blocks(
+        own, prev, g1, a[structure.border_rows], a.shape, structure, ridge, row_scale, col_mask
+    )
+
+
+def factor_blocks(
+    own, prev, g1, a2, shape, structure: GramStructure, ridge, row_scale=None, col_mask=None
+) -> StructuredFactor:
+    """`structured_gram` from the Jacobian's blocks (`stagejax.nlp._jacobian.BlockJacobian`: own, prev,
+    glob, border), scaling and masking only them."""
+    m, N = shape
+    dtype = own.dtype
     rows = structure.banded_rows
     nb, b = rows.shape
     flat = rows.reshape(-1)
+    bc, cols, border = structure.block_cols, structure.global_cols, structure.border_rows
     row_scale = jnp.ones((m,), dtype) if row_scale is None else row_scale
     col_scale = jnp.ones((N,), dtype) if col_mask is None else col_mask.astype(dtype)
 
-    def take(r, c):  # A[r, c] with the padding indices (row m, column N) reading zeros
-        rs = row_scale.at[r].get(mode="fill", fill_value=0)
-        cs = col_scale.at[c].get(mode="fill", fill_value=0)
-        return a.at[r, c].get(mode="fill", fill_value=0) * rs * cs
+    def rs(r):
+        return row_scale.at[r].get(mode="fill", fill_value=0)
 
+    def cs(c):
+        return col_scale.at[c].get(mode="fill", fill_value=0)
+
+    own = own * rs(rows)[:, :, None] * cs(bc)[:, None, :]
+    prev = prev * rs(rows[1:])[:, :, None] * cs(bc[:-1])[:, None, :]
+    g1 = g1 * rs(flat)[:, None] * cs(cols)[None, :]
+    a2 = a2 * row_scale[border][:, None] * col_scale[None, :]
     pad = (flat == m).astype(dtype)
-    cols = structure.global_cols
-    g1 = take(flat[:, None], cols[None, :])
     # Each block's rows on its own local columns, and on the previous block's (all they share with it).
-    bc = structure.block_cols
-    own = take(rows[:, :, None], bc[:, None, :])  # (nb, b, w)
-    prev = take(rows[1:, :, None], bc[:-1, None, :])
     D = jnp.einsum("kiw,kjw->kij", own, own)
     D = D + (ridge + pad.reshape(nb, b))[:, :, None] * jnp.eye(b, dtype=dtype)
     E = jnp.einsum("kiw,kjw->kij", prev, own[:-1])
@@ -272,16 +290,27 @@ def structured_gram(a, structure: GramStructure, ridge, row_scale=None, col_mask
     k = cols.shape[0]
     w = _btd_solve(Li, Ls, g1.reshape(nb, b, k)).reshape(nb * b, k)
     c_chol = cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
-    border = structure.border_rows
     r2 = border.shape[0]
-    a2 = a[border] * row_scale[border][:, None] * col_scale[None, :]
     # Banded and border rows share only the border's columns (slack columns are the border's alone).
     shared = structure.border_cols
-    m12 = take(flat[:, None], shared[None, :]) @ a2[:, shared].T
+    # The banded rows on the shared columns, from the blocks: a shared column is global or local.
+    banded_shared = _banded_on(own, g1, structure, shared)
+    m12 = banded_shared @ a2[:, shared].T
     x12 = _m11_solve(Li, Ls, g1, w, c_chol, m12)
     schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - m12.T @ x12
     s_chol = cholesky(0.5 * (schur + schur.T))
     return StructuredFactor(rows, border, Li, Ls, g1, w, c_chol, m12, x12, s_chol)
+
+
+def _banded_on(own, g1, structure: GramStructure, columns):
+    """(nb * b, len(columns)) the banded rows on the given columns, read from the blocks: a column is
+    either one of the global columns or a local column of some blocks (zero in the others)."""
+    bc, cols = structure.block_cols, structure.global_cols
+    nb, b, _ = own.shape
+    local_hit = bc[:, :, None] == columns[None, None, :]  # (nb, w, c)
+    local = jnp.einsum("kbw,kwc->kbc", own, local_hit.astype(own.dtype)).reshape(nb * b, -1)
+    global_hit = (cols[:, None] == columns[None, :]).astype(own.dtype)  # (k, c)
+    return local + g1 @ global_hit
 
 
 def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructure:

@@ -15,7 +15,8 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, PyTree
 
-from ._gram import GramStructure, augment, structured_gram
+from ._gram import GramStructure, augment, factor_blocks, structured_gram
+from ._jacobian import BlockJacobian, dense, free_row_norms
 from ._linalg import cho_solve, cholesky
 from ._nlp import NLP
 
@@ -42,7 +43,7 @@ class AbstractGram(eqx.Module):
         """The factorisation of M.
 
         Arguments:
-            jac: (m, N) the Jacobian A.
+            jac: (m, N) the Jacobian A: a dense array, or a `BlockJacobian` when `structure` is given.
             free: (N,) mask of the free columns (A_F: the held columns zeroed).
             scale: (m,) the diagonal of D.
             ridge: the ridge added to the unit diagonal.
@@ -95,7 +96,7 @@ class DenseGram(AbstractGram):
         return None
 
     def init(self, jac, free, scale, ridge, structure=None) -> _DenseFactor:
-        af = jac * free[None, :]
+        af = dense(jac) * free[None, :]
         gram = af @ af.T
         scaled = scale[:, None] * gram * scale[None, :]
         eye = jnp.eye(af.shape[0], dtype=af.dtype)
@@ -122,10 +123,19 @@ class StructuredGram(AbstractGram):
             parts = (f.Li, f.c_chol, f.s_chol)
             return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in parts]))
 
-        # The scaling and the mask apply to the blocks as they are gathered: no scaled m x N copy.
-        return _with_ridge_retry(
-            lambda r: structured_gram(jac, structure, r, row_scale=scale, col_mask=free), finite, ridge
-        )
+        # The scaling and the mask apply to the blocks only: no scaled m x N copy.
+        if isinstance(jac, BlockJacobian):
+
+            def factor(r):
+                return factor_blocks(
+                    jac.own, jac.prev, jac.glob, jac.border, jac.shape, structure, r, scale, free
+                )
+        else:
+
+            def factor(r):
+                return structured_gram(jac, structure, r, row_scale=scale, col_mask=free)
+
+        return _with_ridge_retry(factor, finite, ridge)
 
     def compute(self, state, b):
         return state.solve(b)
@@ -168,7 +178,7 @@ def factorize(jac, free, ridge, gram: AbstractGram, structure: GramStructure | N
     """Factor of A_F A_F^T, A_F being the Jacobian columns of the free variables.
 
     Arguments:
-        jac: (m, N) the Jacobian.
+        jac: (m, N) the Jacobian (dense, or a `BlockJacobian`).
         free: (N,) mask of the free variables.
         ridge: the ridge added to the unit-diagonal matrix.
         gram: the Gram solver.
@@ -182,8 +192,7 @@ def factorize(jac, free, ridge, gram: AbstractGram, structure: GramStructure | N
     if m == 0:
         e = jnp.zeros((0,), dtype)
         return GramFactor(DenseGram(), _DenseFactor(jnp.zeros((0, 0), dtype)), e, e, e, jnp.ones((), dtype))
-    # One pass over the Jacobian, fused into the reduction (no masked copy of it).
-    diag = jnp.sum(jac * jac * free[None, :].astype(dtype), axis=1)
+    diag = free_row_norms(jac, free)
     # A row whose free columns are all zero (every variable in it held) keeps scale 1 and then only the
     # ridge on its diagonal: its correction is irrelevant since A_F^T sigma has no entry from that row.
     scale = jnp.where(diag > 0, 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0)), 1.0)

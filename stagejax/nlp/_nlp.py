@@ -28,6 +28,10 @@ class NLP(eqx.Module):
         ineq_jac: optional (n,) -> (m_i, n) dense Jacobian of `ineq`; when None, `jax.jacfwd(ineq)`.
         structure: optional `GramStructure` of the equality Jacobian (block-tridiagonal rows, global
             columns, border rows), which lets ESGRA factorise A A^T in O(m); a transcription supplies it.
+        jac_entries: optional x -> (function of index arrays (r, c) -> the entries of the Jacobian of
+            (eq, ineq), rows of eq then of ineq), with which ESGRA gathers the blocks of `structure`
+            without forming the dense Jacobian; when None it gathers them from `eq_jac` and `ineq_jac`.
+            It must agree with them.
     """
 
     objective: Callable[[Array], Array]
@@ -38,3 +42,4 @@ class NLP(eqx.Module):
     eq_jac: Callable[[Array], Array] | None = None
     ineq_jac: Callable[[Array], Array] | None = None
     structure: GramStructure | None = None
+    jac_entries: Callable[[Array], Callable[[Array, Array], Array]] | None = None

@@ -17,6 +17,7 @@ from jaxtyping import Array
 from ._batch import branch
 from ._bounds import at_bounds, max_step, move
 from ._gram_solver import GramFactor, factorize
+from ._jacobian import BlockJacobian, rmatvec
 from ._while import while_running
 
 if TYPE_CHECKING:
@@ -50,7 +51,7 @@ class Restoration(eqx.Module):
     P: Array
     evaluated: Array  # g, P are the constraints at z (False until the first iteration evaluates them)
     # frozen linearisation
-    jac: Array
+    jac: Array | BlockJacobian
     factor: GramFactor
     free: Array
     fresh: Array  # jac was evaluated at z
@@ -133,8 +134,7 @@ def iteration(opts: ESGRA, lb, ub, s: Restoration, relinearised, compute=True, t
     finishing = _finishing(opts, s)
     stepping = s.evaluated & ~finishing
     lo, hi = at_bounds(s.z, lb, ub)
-    # A^T y written as y^T A: XLA's CPU backend would copy a transposed m x N operand first.
-    transposed = (lambda y: y @ s.jac) if transposed is None else transposed
+    transposed = (lambda y: rmatvec(s.jac, y)) if transposed is None else transposed
 
     def correction():
         return -transposed(s.factor.solve(s.g)) * s.free
@@ -260,7 +260,7 @@ def restore(
             own = s.jacobian_evaluations + now.astype(s.jacobian_evaluations.dtype) > 0
 
             def transposed(y):
-                return lax.cond(own, lambda: y @ s.jac, lambda: y @ borrowed)
+                return lax.cond(own, lambda: rmatvec(s.jac, y), lambda: rmatvec(borrowed, y))
 
         it = iteration(opts, lb, ub, s, now, transposed=transposed)
 

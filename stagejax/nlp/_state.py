@@ -6,6 +6,7 @@ import equinox as eqx
 from jaxtyping import Array, PyTree
 
 from ._gram_solver import GramFactor
+from ._jacobian import BlockJacobian
 from ._solution import History, Status
 
 __all__ = ["Attempts", "Cycle", "GradientPhase", "State"]
@@ -15,7 +16,7 @@ class GradientPhase(eqx.Module):
     """Gradient-phase quantities at a feasible point."""
 
     # linearisation at the point and the active set
-    jac: Array
+    jac: Array | BlockJacobian
     factor: GramFactor
     free: Array
     # multipliers and optimality
@@ -75,7 +76,7 @@ class Attempts(eqx.Module):
     z: Array
     g: Array
     P: Array
-    jac: Array | None
+    jac: Array | BlockJacobian | None
     factor: GramFactor | None
     # counters
     steps: Array

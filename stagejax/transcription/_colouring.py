@@ -54,9 +54,18 @@ class ColoredJacobian(eqx.Module):
         nonzero: a gather with a fixed index per column (vectorises, also under vmap, unlike a scatter of
         the nonzeros).
         """
-        _, lin = jax.linearize(fun, z)
-        compressed = jax.vmap(lin)(self.seeds)  # (K, num_rows)
+        compressed = self.compressed(fun, z)
         return jnp.where(self.pattern, jnp.take(compressed.T, self.color_of_col, axis=1), 0.0)
+
+    def compressed(self, fun, z: Array) -> Array:
+        """(K, num_rows) the K forward-mode products, one per colour."""
+        _, lin = jax.linearize(fun, z)
+        return jax.vmap(lin)(self.seeds)
+
+    def entries(self, compressed: Array, r, c) -> Array:
+        """Entries (r, c) of the Jacobian from its `compressed` products (index arrays that broadcast,
+        in range), without the dense array."""
+        return jnp.where(self.pattern[r, c], compressed[self.color_of_col[c], r], 0.0)
 
 
 def color_pattern(row_cols: list[np.ndarray], n: int) -> ColoredJacobian:

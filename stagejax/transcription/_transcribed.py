@@ -146,6 +146,52 @@ class TranscribedProblem(eqx.Module):
         small = jax.jacfwd(lambda zb: fun(z.at[cols].set(zb)))(z[cols])
         return jnp.zeros((small.shape[0], z.shape[0]), z.dtype).at[:, cols].set(small)
 
+    def jacobian_entries(self, z: Array):
+        """Entries of the Jacobian of (eq, ineq) at z, without the dense array: a function of index arrays
+        (r, c) that broadcast (r < num_eq + num_ineq, rows of eq then of ineq; c < n) giving those entries.
+
+        The coloured products and the boundary rows' forward mode are evaluated here, once; the function
+        reads them. ESGRA gathers the blocks of its Gram structure this way (`NLP.jac_entries`).
+        """
+        n = z.shape[0]
+        cols = self.boundary_cols
+        position = jnp.full((n,), -1, jnp.int32).at[cols].set(jnp.arange(cols.shape[0], dtype=jnp.int32))
+        pieces = []  # (first row, number of rows, entries of its rows)
+
+        def small(fun):
+            s = jax.jacfwd(lambda zb: fun(z.at[cols].set(zb)))(z[cols])
+
+            def get(r, c):
+                p = position[c]
+                return jnp.where(p >= 0, s[r, jnp.maximum(p, 0)], 0.0)
+
+            return s.shape[0], get
+
+        def coloured(pattern, fun):
+            compressed = pattern.compressed(fun, z)
+            return pattern.num_rows, lambda r, c: pattern.entries(compressed, r, c)
+
+        row = 0
+        eq_parts = [coloured(self.eq_pattern, self.local_eq), small(self.boundary_eq)]
+        ineq_parts = []
+        if self.num_ineq:
+            ineq_parts.append(small(self.boundary_ineq))
+            if self.path is not None and self.path.num_ineq:
+                ineq_parts.append(coloured(self.ineq_pattern, self.path_ineq))
+        for rows, get in eq_parts + ineq_parts:
+            if rows:
+                pieces.append((row, rows, get))
+            row += rows
+
+        def entries(r, c):
+            out = jnp.zeros(jnp.broadcast_shapes(jnp.shape(r), jnp.shape(c)), z.dtype)
+            for first, rows, get in pieces:
+                local = jnp.clip(r - first, 0, rows - 1)
+                out = jnp.where((r >= first) & (r < first + rows), get(local, c), out)
+            return out
+
+        return entries
+
     def eq_jac(self, z: Array) -> Array:
         """Jacobian of `eq` (dense): coloured forward mode for the defects, then the boundary rows."""
         return jnp.concatenate(
@@ -175,6 +221,7 @@ class TranscribedProblem(eqx.Module):
             eq_jac=self.eq_jac,
             ineq_jac=self.ineq_jac if has_ineq else None,
             structure=self.structure,
+            jac_entries=self.jacobian_entries,
         )
 
     # -- conversions ------------------------------------------------------------------------------
