@@ -236,6 +236,24 @@ class StructuredFactor(eqx.Module):
         return y[:, 0] if vector else y
 
 
+def take_filled(a, r, c):
+    """a[r, c] for index arrays that broadcast, the padding indices (row m, column N) reading zeros."""
+    return a.at[r, c].get(mode="fill", fill_value=0)
+
+
+def block_entries(entry, structure: GramStructure, num_cols: int):
+    """(own, prev, glob, border): `entry(r, c)` at the structure's blocks (see
+    `stagejax.nlp._jacobian.BlockJacobian`). `entry` takes index arrays that broadcast; row m and column N,
+    the structure's padding, must read zero."""
+    rows, bc, cols = structure.banded_rows, structure.block_cols, structure.global_cols
+    return (
+        entry(rows[:, :, None], bc[:, None, :]),
+        entry(rows[1:, :, None], bc[:-1, None, :]),
+        entry(rows.reshape(-1)[:, None], cols[None, :]),
+        entry(structure.border_rows[:, None], jnp.arange(num_cols)[None, :]),
+    )
+
+
 def structured_gram(a, structure: GramStructure, ridge, row_scale=None, col_mask=None) -> StructuredFactor:
     """Factor A A^T + ridge I, A = diag(row_scale) a diag(col_mask) (a: (m, N) dense; row_scale: (m,),
     default ones; col_mask: (N,) bool, default all True).
@@ -243,17 +261,8 @@ def structured_gram(a, structure: GramStructure, ridge, row_scale=None, col_mask
     `structure.border_rows` must list every row outside `structure.banded_rows` (the solver appends
     the inequality rows to it).
     """
-    rows, bc, cols = structure.banded_rows, structure.block_cols, structure.global_cols
-
-    def take(r, c):  # a[r, c] with the padding indices (row m, column N) reading zeros
-        return a.at[r, c].get(mode="fill", fill_value=0)
-
-    own = take(rows[:, :, None], bc[:, None, :])
-    prev = take(rows[1:, :, None], bc[:-1, None, :])
-    g1 = take(rows.reshape(-1)[:, None], cols[None, :])
-    return factor_blocks(
-        own, prev, g1, a[structure.border_rows], a.shape, structure, ridge, row_scale, col_mask
-    )
+    blocks = block_entries(lambda r, c: take_filled(a, r, c), structure, a.shape[1])
+    return factor_blocks(*blocks, a.shape, structure, ridge, row_scale, col_mask)
 
 
 def factor_blocks(

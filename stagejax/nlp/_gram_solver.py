@@ -15,8 +15,8 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, PyTree
 
-from ._gram import GramStructure, augment, factor_blocks, structured_gram
-from ._jacobian import BlockJacobian, dense, free_row_norms
+from ._gram import GramStructure, augment, factor_blocks
+from ._jacobian import BlockJacobian, dense, free_row_norms, gather_blocks
 from ._linalg import cho_solve, cholesky
 from ._nlp import NLP
 
@@ -124,16 +124,11 @@ class StructuredGram(AbstractGram):
             return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in parts]))
 
         # The scaling and the mask apply to the blocks only: no scaled m x N copy.
-        if isinstance(jac, BlockJacobian):
+        blocks = jac if isinstance(jac, BlockJacobian) else gather_blocks(jac, structure)
 
-            def factor(r):
-                return factor_blocks(
-                    jac.own, jac.prev, jac.glob, jac.border, jac.shape, structure, r, scale, free
-                )
-        else:
-
-            def factor(r):
-                return structured_gram(jac, structure, r, row_scale=scale, col_mask=free)
+        def factor(r):
+            parts = (blocks.own, blocks.prev, blocks.glob, blocks.border)
+            return factor_blocks(*parts, blocks.shape, structure, r, scale, free)
 
         return _with_ridge_retry(factor, finite, ridge)
 

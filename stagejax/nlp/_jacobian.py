@@ -14,7 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ._gram import GramStructure
+from ._gram import GramStructure, block_entries, take_filled
 
 __all__ = [
     "BlockJacobian",
@@ -54,28 +54,16 @@ class BlockJacobian(eqx.Module):
         return self.own.dtype
 
 
-def _take(a, r, c):
-    # a[r, c] with the padding indices (row m, column N) reading zeros.
-    return a.at[r, c].get(mode="fill", fill_value=0)
-
-
 def gather_blocks(a: Array, structure: GramStructure) -> BlockJacobian:
     """The `BlockJacobian` of the dense Jacobian a (m, N) under `structure`."""
-    return blocks_from_entries(lambda r, c: _take(a, r, c), structure, a.shape)
+    return blocks_from_entries(lambda r, c: take_filled(a, r, c), structure, a.shape)
 
 
 def blocks_from_entries(entry, structure: GramStructure, shape: tuple[int, int]) -> BlockJacobian:
     """The `BlockJacobian` whose entries (r, c) are `entry(r, c)` (index arrays that broadcast; row m and
     column N, the structure's padding, must read zero)."""
-    rows, bc, cols = structure.banded_rows, structure.block_cols, structure.global_cols
-    return BlockJacobian(
-        own=entry(rows[:, :, None], bc[:, None, :]),
-        prev=entry(rows[1:, :, None], bc[:-1, None, :]),
-        glob=entry(rows.reshape(-1)[:, None], cols[None, :]),
-        border=entry(structure.border_rows[:, None], jnp.arange(shape[1])[None, :]),
-        structure=structure,
-        shape=tuple(shape),
-    )
+    own, prev, glob, border = block_entries(entry, structure, shape[1])
+    return BlockJacobian(own, prev, glob, border, structure, tuple(shape))
 
 
 def matvec(jac: Array | BlockJacobian, v: Array) -> Array:

@@ -143,8 +143,13 @@ class TranscribedProblem(eqx.Module):
     def _boundary_jacobian(self, fun, z: Array) -> Array:
         # Boundary rows depend only on the few columns in boundary_cols: forward mode over those alone.
         cols = self.boundary_cols
-        small = jax.jacfwd(lambda zb: fun(z.at[cols].set(zb)))(z[cols])
+        small = self._boundary_forward(fun, z)
         return jnp.zeros((small.shape[0], z.shape[0]), z.dtype).at[:, cols].set(small)
+
+    def _boundary_forward(self, fun, z: Array) -> Array:
+        """(rows, len(boundary_cols)): the Jacobian of boundary rows on the only columns they read."""
+        cols = self.boundary_cols
+        return jax.jacfwd(lambda zb: fun(z.at[cols].set(zb)))(z[cols])
 
     def jacobian_entries(self, z: Array):
         """Entries of the Jacobian of (eq, ineq) at z, without the dense array: a function of index arrays
@@ -159,7 +164,7 @@ class TranscribedProblem(eqx.Module):
         pieces = []  # (first row, number of rows, entries of its rows)
 
         def small(fun):
-            s = jax.jacfwd(lambda zb: fun(z.at[cols].set(zb)))(z[cols])
+            s = self._boundary_forward(fun, z)
 
             def get(r, c):
                 p = position[c]
