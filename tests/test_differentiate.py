@@ -5,7 +5,8 @@ the optimal payload, the stage-2 sizing factor k2 and the stage-2 burn time as f
 of the problem, theta = (r2, ms02 [kg], Isp2 [s], target altitude [m]), differentiated by the implicit
 adjoint, against the envelope theorem (`payload_gradient`, from the multipliers; the vehicle's numbers
 only) and against central finite differences of re-solves. Both references are of the same discretised
-problem, so the coarse mesh costs no accuracy in the comparison.
+problem, so the coarse mesh costs no accuracy in the comparison. Last, the optax design loop driven by
+`jax.grad` through the solve (`optimize_stage2_propellant`) against scenario 1's optimum.
 
 ESGRA stops at Q = |grad L|^2 <= eps_q on the free variables; 1e-12 is the tightest setting that converges
 here (1e-16 ends in `step_failed` at Q ~ 1e-14, the round-off floor of this problem), and it bounds what
@@ -183,3 +184,29 @@ def test_sizing_and_burn_time_against_finite_differences(derivatives, resolves):
     # converge smoothly at every h (2.51528 -> 2.51676 from h = 0.05 to 3 s): where each re-solve stops
     # along the flat direction, not the derivative; hence the small Isp2 step.
     np.testing.assert_allclose(forward[1:3], fd, rtol=1e-2)
+
+
+@pytest.mark.slow
+def test_design_loop_by_grad_reaches_scenario_1():
+    # An optax loop over the nominal vehicle's stage-2 propellant factor k2 (fixed in each solve), driven by
+    # jax.grad of the payload through the solve, against scenario 1, where k2 is a variable of one NLP:
+    # the loop must end at scenario 1's k2 and payload, and the payload of a fixed k2 cannot exceed the
+    # free-k2 optimum beyond the solver's tolerance.
+    from stagejax import solve
+    from stagejax.scenarios.vlm1 import vlm1_solver
+    from stagejax.scenarios.vlm1_design import optimize_stage2_propellant
+
+    free = solve(vlm1_problem("1"), vlm1_transcription("collocation", SEGMENTS), vlm1_solver())
+    assert free.success, free.status
+    k2_free = float(free.trajectory.p["k2"])
+    payload_free = float(find_vehicle(free.problem).payload_mass(free.trajectory.p["kc"]))
+    design = optimize_stage2_propellant(k0=1.0, segments=SEGMENTS)
+    history = design.history
+    assert design.converged, history
+    assert abs(design.gradient) <= 0.5, history  # the loop stopped by its gradient test
+    # From k2 = 1 (payload 20 kg below) to within 5e-3 of k2* and 1e-2 kg of the payload: the payload is
+    # flat near its maximum (|d payload/d k2| <= 0.5 kg there).
+    assert abs(design.k2 - k2_free) < 5e-3, (design.k2, k2_free, history)
+    assert abs(design.payload_kg - payload_free) < 1e-2, (design.payload_kg, payload_free, history)
+    assert design.payload_kg <= payload_free + 1e-4, (design.payload_kg, payload_free)
+    assert history["payload_kg"][0] < payload_free - 10.0  # it started far from the optimum

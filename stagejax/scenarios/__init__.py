@@ -15,9 +15,9 @@ from .vlm1_sweep import vlm1_family as vlm1_family
 
 
 def __getattr__(name):
-    # The optax design loop is imported on first use: optax is not needed to solve.
-    if name == "optimize_propellant_scale":
-        from .vlm1_design import optimize_propellant_scale
+    # The optax design loops are imported on first use: optax is not needed to solve.
+    if name in ("optimize_propellant_scale", "optimize_stage2_propellant"):
+        from . import vlm1_design
 
-        return optimize_propellant_scale
+        return getattr(vlm1_design, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
