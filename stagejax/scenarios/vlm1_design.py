@@ -267,6 +267,7 @@ def optimize_stage2_propellant(
     index = [par.name for par in tp.problem.parameters].index("k2")
     optimizer = optax.adam(learning_rate, b1=0.0) if optimizer is None else optimizer
     ok = status_code(Status.converged)
+    guess = tp.guess()
 
     def evaluate(k2, start):
         out = _payload_and_gradient(tp, index, k2, start, solver)
@@ -277,7 +278,6 @@ def optimize_stage2_propellant(
     # float64, not weakly typed, like the optimizer's updates: one compiled program for every step.
     k2 = jnp.clip(jnp.array(float(k0), dtype=jnp.float64), lo, hi)
     state = optimizer.init(k2)
-    guess = tp.guess()
     z = guess if z0 is None else jnp.asarray(z0, dtype=float)
     history = {key: [] for key in ("k2", "payload_kg", "gradient", "status")}
     last = None  # (k2, payload, gradient) of the last converged step

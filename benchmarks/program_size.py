@@ -1,0 +1,95 @@
+"""The size of the compiled solve program, piece by piece: what the compile time and the warm load scale with.
+
+Each piece of the ESGRA solve of a VLM-1 case (the objective, the constraints, the Jacobian and its parts,
+the Jacobian with the Gram factorisation) is lowered and compiled on its own, as a jitted function of the
+slack-augmented variable z, with stagejax's compiler options; then the whole solve. Printed per piece:
+trace-and-lower seconds, XLA compile seconds, the number of fusions (each one a kernel that LLVM compiles)
+and of instructions in the optimised HLO. The whole solve's fusions exceed the sum of its pieces by the
+solver's own loop logic (the gradient phase, the restoration, the step rule). No cache is read or
+written: every number is a fresh compile.
+
+Run:  python benchmarks/program_size.py [--scenario 1] [--transcription collocation] [--segments 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(__file__))
+from vlm1_solve import _run, pin_cpus  # noqa: E402
+
+
+def _counts(compiled) -> tuple[int, int]:
+    text = compiled.as_text()
+    return len(re.findall(r" fusion\(", text)), len(re.findall(r"\n\s+(?:ROOT )?%\S+ = ", text))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="1")
+    parser.add_argument("--transcription", default="collocation")
+    parser.add_argument("--segments", type=int, default=20)
+    parser.add_argument("--cpus", type=int, default=2)
+    args = parser.parse_args()
+    pin_cpus(args.cpus)
+    os.environ["STAGEJAX_CACHE_DIR"] = "off"
+
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from stagejax.nlp import ESGRA
+    from stagejax.nlp._augmented import Augmented
+    from stagejax.nlp._compile import compiler_options
+    from stagejax.nlp._gram_solver import factorize
+    from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
+    from stagejax.transcription import transcribe
+
+    tp = transcribe(vlm1_problem(args.scenario), vlm1_transcription(args.transcription, args.segments))
+    z0 = tp.guess()
+    n, me, mi = z0.shape[0], tp.num_eq, tp.num_ineq
+    z = jnp.concatenate([z0, jnp.zeros(mi)])
+
+    def augmented():
+        return Augmented(tp.nlp, n, me, mi, jnp.float64)
+
+    def factored(z):
+        fn = augmented()
+        jac = fn.jacobian(z)
+        return factorize(jac, jnp.ones(n + mi, bool), ESGRA().ridge, fn.gram, fn.structure)
+
+    pieces = {
+        "objective": lambda z: augmented().objective(z),
+        "constraints": lambda z: augmented().constraints(z),
+        "jacobian": lambda z: augmented().jacobian(z),
+        "jacobian + factorisation": factored,
+    }
+    if hasattr(tp, "eq_pattern"):
+        pieces["  local rows (coloured products)"] = lambda z: tp.eq_pattern.compressed(tp.local_eq, z[:n])
+        pieces["  boundary equalities (forward)"] = lambda z: tp._boundary_forward(tp.boundary_eq, z[:n])
+    print(
+        f"VLM-1 scenario {args.scenario}, {args.transcription}, {args.segments} segments: n = {n}, "
+        f"m_e = {me}, m_i = {mi}"
+    )
+    print(f"{'piece':34s} {'lower [s]':>9s} {'compile [s]':>11s} {'fusions':>8s} {'instructions':>12s}")
+
+    def report(name, lowered, t0):
+        t1 = time.perf_counter()
+        compiled = lowered.compile(compiler_options=compiler_options())
+        t2 = time.perf_counter()
+        fusions, instructions = _counts(compiled)
+        print(f"{name:34s} {t1 - t0:9.2f} {t2 - t1:11.2f} {fusions:8d} {instructions:12d}", flush=True)
+
+    for name, fun in pieces.items():
+        t0 = time.perf_counter()
+        report(name, jax.jit(fun).lower(z), t0)
+    t0 = time.perf_counter()
+    report("whole solve", eqx.filter_jit(_run).lower(tp.nlp, z0, ESGRA()).lowered, t0)
+
+
+if __name__ == "__main__":
+    main()
