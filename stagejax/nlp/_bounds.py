@@ -12,13 +12,15 @@ __all__ = ["at_bounds", "max_step", "move"]
 _AT_BOUND = 1e-10
 
 
-def at_bounds(z, lb, ub):
+def at_bounds(z, lb, ub, n=None):
     """Masks of the variables at their lower / upper bounds.
 
-    Every entry, the NLP's own variables and the slacks of its inequalities alike, counts within
-    `_AT_BOUND` relative to max(1, |bound|) (docs/solver.md, "Close counts as on").
+    The first `n` entries (the NLP's own variables; all when None) count within `_AT_BOUND` relative, the
+    rest (the slacks of the inequalities, held once they reach 0) to a few ulps.
     """
-    tiny = _AT_BOUND
+    size = z.shape[0]
+    n = size if n is None else n
+    tiny = jnp.where(jnp.arange(size) < n, _AT_BOUND, 4 * jnp.finfo(z.dtype).eps)
     lo = jnp.isfinite(lb) & (z <= lb + tiny * jnp.maximum(1.0, jnp.abs(jnp.where(jnp.isfinite(lb), lb, 0))))
     hi = jnp.isfinite(ub) & (z >= ub - tiny * jnp.maximum(1.0, jnp.abs(jnp.where(jnp.isfinite(ub), ub, 0))))
     return lo, hi

@@ -278,7 +278,7 @@ class ESGRA(eqx.Module):
         """
         n, me = fn.n, fn.me
         gp = state.gradient
-        lo, hi = at_bounds(state.z, lb, ub)
+        lo, hi = at_bounds(state.z, lb, ub, fn.n)
         held = ~gp.free
         r = gp.residual[:n]
         _, status = self.terminate(state)

@@ -31,7 +31,7 @@ def gradient_phase(fn: Augmented, opts: ESGRA, z, jac, factor0, lb, ub, previous
     direction recomputed with it free still moves it inward (docs/solver.md).
     """
     grad = fn.gradient(z)
-    lo, hi = at_bounds(z, lb, ub)
+    lo, hi = at_bounds(z, lb, ub, fn.n)
     free0 = ~(lo | hi)
     lam0 = -factor0.solve(matvec(jac, grad * free0))
     r0 = grad + rmatvec(jac, lam0)

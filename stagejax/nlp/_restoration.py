@@ -120,7 +120,7 @@ def _finishing(opts: ESGRA, s: Restoration):
 def relinearise(fn: Augmented, opts: ESGRA, lb, ub, s: Restoration):
     """Jacobian at s.z and its factorisation (at the solution: over the variables not at a bound, for the
     gradient phase)."""
-    lo, hi = at_bounds(s.z, lb, ub)
+    lo, hi = at_bounds(s.z, lb, ub, fn.n)
     jac = fn.jacobian(s.z)
     free = jnp.where(_finishing(opts, s), ~(lo | hi), s.free)
     return jac, factorize(jac, free, opts.ridge, fn.gram, fn.structure)

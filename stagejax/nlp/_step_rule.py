@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._bounds import max_step, move
+from ._bounds import at_bounds, max_step, move
 from ._state import GradientPhase, State
 
 if TYPE_CHECKING:
@@ -29,7 +29,12 @@ def first_trial(opts: ESGRA, s: State, lb, ub):
     failed cycle its direction's `fallback_step`; the first restoration is a cycle with a zero step.
     """
     gp = s.gradient
-    t_max, j, bound_j = max_step(s.z, -gp.direction, lb, ub, gp.free)
+    # A free variable within the at-bound tolerance of the bound it moves toward (a slack the restoration
+    # left ~1e-13 above 0: slacks are held only within a few ulps) does not cut the step: `move` clips it
+    # onto that bound, a change below the tolerance (docs/solver.md, "Close counts as on").
+    lo, hi = at_bounds(s.z, lb, ub)
+    edge = (lo & (gp.direction > 0)) | (hi & (gp.direction < 0))
+    t_max, j, bound_j = max_step(s.z, -gp.direction, lb, ub, gp.free & ~edge)
 
     def moved(alpha):
         return move(s.z, -gp.direction, alpha, t_max, j, bound_j, lb, ub)
