@@ -57,5 +57,5 @@ def solve_transcribed(
     Raises:
         EquinoxRuntimeError: with throw=True, as `stagejax.nlp.minimize`.
     """
-    sol = minimize(tp.nlp, z0, solver=solver, throw=throw)
+    sol = minimize(tp.nlp_from(z0), z0, solver=solver, throw=throw)
     return Optimum(sol.x, tp.unpack(sol.x), sol)

@@ -7,27 +7,116 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array
 
 from ._adjoint import ImplicitAdjoint
 from ._augmented import Augmented
 from ._compile import compiler_options
 from ._esgra import ESGRA
+from ._jacobian import free_row_norms
 from ._nlp import NLP
-from ._solution import Solution
+from ._solution import Multipliers, Solution
 
 __all__ = ["minimize"]
 
 
+# Rows and the objective are scaled down where their gradient at the guess is larger than this, as in
+# IPOPT's gradient-based scaling (Waechter and Biegler, Math. Program. 106 (2006), Sec. 3.8).
+MAX_GRADIENT = 100.0
+
+
+class _Scaling(eqx.Module):
+    """x = var * y; the solver sees rows * (c, d)(x) and obj * f(x)."""
+
+    var: Array
+    rows: Array
+    obj: Array
+
+
+def _scaled(nlp: NLP, sc: _Scaling, me: int) -> NLP:
+    """The NLP in y = x / sc.var, its rows times sc.rows and its objective times sc.obj."""
+    var, row_e, row_i = sc.var, sc.rows[:me], sc.rows[me:]
+
+    def values(func, w):
+        return None if func is None else lambda y: func(var * y) * w
+
+    def jac(func, w):
+        return None if func is None else lambda y: func(var * y) * w[:, None] * var[None, :]
+
+    def entries(y):
+        # The augmented problem asks for rows of (c, d) and columns of x only (it clips them).
+        get = nlp.jac_entries(var * y)
+        return lambda r, c: get(r, c) * sc.rows[r] * var[c]
+
+    return NLP(
+        objective=lambda y: nlp.objective(var * y) * sc.obj,
+        eq=values(nlp.eq, row_e),
+        ineq=values(nlp.ineq, row_i),
+        lower=None if nlp.lower is None else nlp.lower / var,
+        upper=None if nlp.upper is None else nlp.upper / var,
+        eq_jac=jac(nlp.eq_jac, row_e),
+        ineq_jac=jac(nlp.ineq_jac, row_i),
+        structure=nlp.structure,
+        jac_entries=None if nlp.jac_entries is None else entries,
+    )
+
+
+def _gradient_scaling(nlp: NLP, var, y0, lb, ub, n: int, me: int, mi: int, solver: ESGRA) -> _Scaling:
+    """Row and objective factors min(1, MAX_GRADIENT / |gradient|) at the guess, in y = x / var."""
+    dtype = y0.dtype
+    unit = _Scaling(var, jnp.ones((me + mi,), dtype), jnp.ones((), dtype))
+    fn = Augmented(_scaled(nlp, unit, me), n, me, mi, dtype, solver.gram)
+    z0 = jnp.concatenate([jnp.clip(y0, lb[:n], ub[:n]), jnp.zeros((mi,), dtype)])
+    norms = jnp.sqrt(free_row_norms(fn.jacobian(z0), jnp.arange(n + mi) < n))
+    grad = jnp.max(jnp.abs(fn.gradient(z0)[:n]), initial=0.0)
+
+    def factor(size):
+        return jnp.where(jnp.isfinite(size) & (size > MAX_GRADIENT), MAX_GRADIENT / size, 1.0)
+
+    return _Scaling(var, factor(norms), factor(grad))
+
+
+def _in_original_units(sol: Solution, sc: _Scaling, nlp: NLP, me: int) -> Solution:
+    """A solution of the scaled NLP as one of the NLP: x = var * y, the objective, the multipliers and
+    the violation unscaled. P, Q and the history stay those of the scaled problem, where eps_P and eps_Q
+    apply."""
+    x = sol.x * sc.var
+    viol = sol.violation
+    if nlp.eq is not None:
+        viol = jnp.max(jnp.abs(nlp.eq(x)), initial=0.0)
+    if nlp.ineq is not None:
+        viol = jnp.maximum(viol if nlp.eq is not None else 0.0, jnp.max(nlp.ineq(x), initial=0.0))
+    mult = sol.multipliers
+    mult = Multipliers(
+        eq=mult.eq * sc.rows[:me] / sc.obj,
+        ineq=mult.ineq * sc.rows[me:] / sc.obj,
+        lower=mult.lower / (sc.var * sc.obj),
+        upper=mult.upper / (sc.var * sc.obj),
+    )
+    return eqx.tree_at(
+        lambda s: (s.x, s.objective, s.multipliers, s.violation),
+        sol,
+        (x, sol.objective / sc.obj, mult, jnp.asarray(viol, sol.violation.dtype)),
+    )
+
+
 def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     dtype = x0.dtype
-    fn = Augmented(nlp, n, me, mi, dtype, solver.gram)
     lower = jnp.full((n,), -jnp.inf, dtype) if nlp.lower is None else jnp.asarray(nlp.lower, dtype)
     upper = jnp.full((n,), jnp.inf, dtype) if nlp.upper is None else jnp.asarray(nlp.upper, dtype)
+    scaling, original = None, nlp
+    if nlp.scale is not None:
+        var = jnp.broadcast_to(jnp.asarray(nlp.scale, dtype), (n,))
+        x0, lower, upper = x0 / var, lower / var, upper / var
+        scaling = _gradient_scaling(nlp, var, x0, lower, upper, n, me, mi, solver)
+        nlp = _scaled(nlp, scaling, me)
+    fn = Augmented(nlp, n, me, mi, dtype, solver.gram)
     lb = jnp.concatenate([lower, jnp.zeros((mi,), dtype)])
     ub = jnp.concatenate([upper, jnp.full((mi,), jnp.inf, dtype)])
     state = solver.init(fn, x0, lb, ub)
     state = solver.loop.run(solver, fn, lb, ub, state)
-    return solver.postprocess(fn, lb, ub, state)
+    sol = solver.postprocess(fn, lb, ub, state)
+    return sol if scaling is None else _in_original_units(sol, scaling, original, me)
 
 
 @functools.cache
@@ -118,6 +207,16 @@ def minimize(
         bound = getattr(nlp, name)
         if bound is not None and jnp.shape(bound) != (n,):
             raise ValueError(f"NLP.{name} must have shape (n,) = ({n},) like x0, got {jnp.shape(bound)}.")
+    if nlp.scale is not None:
+        if jnp.shape(nlp.scale) not in ((), (n,)):
+            raise ValueError(
+                f"NLP.scale must be one value or have shape (n,) = ({n},) like x0, "
+                f"got {jnp.shape(nlp.scale)}."
+            )
+        if not isinstance(nlp.scale, jax.core.Tracer) and not np.all(
+            np.isfinite(np.asarray(nlp.scale)) & (np.asarray(nlp.scale) > 0)
+        ):
+            raise ValueError("NLP.scale must be positive and finite: the solver works in x / scale.")
     if nlp.lower is not None and nlp.upper is not None:
         lower, upper = nlp.lower, nlp.upper
         if not isinstance(lower, jax.core.Tracer) and not isinstance(upper, jax.core.Tracer):

@@ -32,6 +32,13 @@ class NLP(eqx.Module):
             (eq, ineq), rows of eq then of ineq), with which ESGRA gathers the blocks of `structure`
             without forming the dense Jacobian; when None it gathers them from `eq_jac` and `ineq_jac`.
             It must agree with them.
+        scale: optional reference magnitudes of the variables, (n,) or one for all: the solver then works
+            in y = x / scale (bounds, steps, the quasi-Newton metric and Q are those of y), and it also
+            scales down every constraint row and the objective whose gradient in y at the guess exceeds
+            100 (to 100, as IPOPT's gradient-based scaling). It returns x, the objective, the multipliers
+            and the violation in the NLP's own units; P, Q and the history are the scaled problem's,
+            where eps_P and eps_Q apply. None (the default): the NLP is solved as given. A transcribed
+            problem fills it from the guess when its states have no scale (`TranscribedProblem.nlp_from`).
     """
 
     objective: Callable[[Array], Array]
@@ -43,3 +50,4 @@ class NLP(eqx.Module):
     ineq_jac: Callable[[Array], Array] | None = None
     structure: GramStructure | None = None
     jac_entries: Callable[[Array], Callable[[Array, Array], Array]] | None = None
+    scale: Array | None = None

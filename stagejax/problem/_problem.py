@@ -130,7 +130,10 @@ class Problem(eqx.Module):
         inequality: `inequality(b) -> (k,)` residuals that must be <= 0 (non-dimensional); None for none.
         parameters: the static parameters.
         t0: start time of the first phase [s].
-        state_scale: reference magnitude of each state (the NLP works in x / state_scale).
+        state_scale: reference magnitude of each state (the NLP works in x / state_scale): n values, or
+            one for all. None (the default) scales automatically: the solver then works in the states
+            divided by their largest magnitude over the guess, never below 1 (`state_scale` itself stays
+            1; `TranscribedProblem.variable_scale`). Give `state_scale=1` to turn the scaling off.
         time_scale: reference time [s] for free durations.
         control_continuity: whether controls are continuous between phases (Eq. 23); a link between two
             parameter-free laws (e.g. two gravity turns) is implied by state continuity and is skipped.
@@ -156,6 +159,7 @@ class Problem(eqx.Module):
     state_scale: Array
     time_scale: Array
     control_continuity: bool = eqx.field(static=True)
+    automatic_scale: bool = eqx.field(static=True)
     x0_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = eqx.field(static=True, default=None)
 
     def __init__(
@@ -184,7 +188,9 @@ class Problem(eqx.Module):
         self.parameters = tuple(parameters)
         self.t0 = t0
         n = len(self.state_names)
-        self.state_scale = jnp.ones(n) if state_scale is None else jnp.asarray(state_scale, dtype=float)
+        self.automatic_scale = state_scale is None
+        scale = jnp.ones(n) if state_scale is None else jnp.asarray(state_scale, dtype=float)
+        self.state_scale = jnp.full(n, scale) if scale.ndim == 0 else scale
         self.time_scale = jnp.asarray(time_scale, dtype=float)
         self.control_continuity = control_continuity
         self.x0_bounds = _optional_bounds(x0_bounds)
@@ -306,7 +312,7 @@ class Problem(eqx.Module):
             self.inequality,
             self.parameters,
             self.t0,
-            self.state_scale,
+            None if self.automatic_scale else self.state_scale,
             self.time_scale,
             self.control_continuity,
             self.x0_bounds,

@@ -57,7 +57,7 @@ def _case(family: AbstractFamily, row, z0, solver: ESGRA) -> CaseResult:
         return family.build(dict(zip(names, r, strict=True)))
 
     tp = build(row)
-    sol = minimize(tp.nlp, z0, solver=solver, throw=False)
+    sol = minimize(tp.nlp_from(z0), z0, solver=solver, throw=False)
     return CaseResult(
         z=sol.x,
         objective=tp.objective(sol.x),

@@ -229,6 +229,41 @@ class TranscribedProblem(eqx.Module):
             jac_entries=self.jacobian_entries,
         )
 
+    def variable_scale(self, z0: Array) -> Array | None:
+        """The automatic scale of the decision variables for the guess z0, or None when the problem's
+        `state_scale` was given (its scaling is the user's).
+
+        Each state's entries are scaled by its largest magnitude over the guess's state points of all
+        phases, never below 1 (a state that stays under one unit is left as it is); durations,
+        parameters and law parameters keep scale 1 (`time_scale` and `Parameter.scale` are theirs).
+        Traceable: a sweep computes it per case inside its compiled batch.
+
+        Arguments:
+            z0: (n,) the guess.
+
+        Returns:
+            (n,) positive factors (the solver works in z / factors), or None.
+        """
+        if not self.problem.automatic_scale:
+            return None
+        lay = self.layout
+        z0 = jnp.asarray(z0)
+        states = jnp.concatenate([z0[s : s + k].reshape(-1, lay.n) for s, k in lay.states])
+        magnitude = jnp.max(jnp.abs(states * self.problem.state_scale), axis=0)
+        per_state = jnp.maximum(jnp.where(jnp.isfinite(magnitude), magnitude, 1.0), 1.0)
+        per_state = per_state / self.problem.state_scale
+        factors = jnp.ones(lay.size, z0.dtype)
+        for s, k in lay.states:
+            factors = factors.at[s : s + k].set(jnp.tile(per_state, k // lay.n))
+        return factors
+
+    def nlp_from(self, z0: Array):
+        """`nlp` with the automatic variable scale of the guess z0 (`variable_scale`), the NLP that
+        `stagejax.solve` and the sweeps hand to the solver."""
+        return eqx.tree_at(
+            lambda nlp: nlp.scale, self.nlp, self.variable_scale(z0), is_leaf=lambda x: x is None
+        )
+
     # -- conversions ------------------------------------------------------------------------------
     def encode(self, durations, p: dict, law_params, states) -> Array:
         """The decision vector of a trajectory given in physical units (inverse of `decode`).
