@@ -285,3 +285,34 @@ def test_adjoint_options_are_validated():
         ImplicitAdjoint(degeneracy_tol=0.0)
     with pytest.raises(ValueError, match="adjoint"):
         minimize(NLP(_Shifted(jnp.asarray(0.0))), jnp.zeros(2), adjoint="implicit")
+
+
+class _ShiftedInW(eqx.Module):
+    """The issue's objective times 1e4 in w = k x."""
+
+    a: jax.Array
+    k: jax.Array
+
+    def __call__(self, w):
+        return 1e4 * _Shifted(self.a)(w / self.k)
+
+
+def test_scaled_solve_has_the_same_derivative():
+    # The issue's example in w = k x with k = (100, 0.01) and its objective times 1e4: with NLP.scale = k
+    # the solver works in x again (rows and objective scaled down to gradient 100), and returns w, the
+    # objective and the multipliers in the problem's own units, so the implicit derivative is the
+    # unscaled one: d w0*/da = k0 / 2 and d f*/da = 1e4 a.
+    k = jnp.asarray([100.0, 0.01])
+
+    def solved(a):
+        nlp = NLP(_ShiftedInW(a, k), eq=eqx.Partial(lambda k, w: _sum_is_one(w / k), k), scale=k)
+        return minimize(nlp, jnp.zeros(2))
+
+    a = jnp.asarray(0.7)
+    sol = solved(a)
+    np.testing.assert_allclose(sol.x / k, [0.35, 0.65], rtol=1e-9)
+    np.testing.assert_allclose(sol.objective, 1e4 * 0.7**2 / 2, rtol=1e-9)
+    # Stationarity in w: 1e4 grad f(w / k) / k + lambda grad c(w / k) / k = 0, so lambda = 1e4 a.
+    np.testing.assert_allclose(sol.multipliers.eq, [1e4 * 0.7], rtol=1e-9)
+    np.testing.assert_allclose(jax.grad(lambda a: solved(a).x[0])(a), 50.0, rtol=1e-9)
+    np.testing.assert_allclose(jax.grad(lambda a: solved(a).objective)(a), 1e4 * 0.7, rtol=1e-9)
