@@ -134,6 +134,9 @@ class Problem(eqx.Module):
             one for all. None (the default) scales automatically: the solver then works in the states
             divided by their largest magnitude over the guess, never below 1 (`state_scale` itself stays
             1; `TranscribedProblem.variable_scale`). Give `state_scale=1` to turn the scaling off.
+        automatic_scale: whether the solver scales automatically on top of `state_scale` (the states by
+            their largest guess magnitude, rows and objective by their gradients; `stagejax.NLP.scale`).
+            None (the default): exactly when `state_scale` is None.
         time_scale: reference time [s] for free durations.
         control_continuity: whether controls are continuous between phases (Eq. 23); a link between two
             parameter-free laws (e.g. two gravity turns) is implied by state continuity and is skipped.
@@ -177,6 +180,7 @@ class Problem(eqx.Module):
         time_scale=1.0,
         control_continuity=True,
         x0_bounds=None,
+        automatic_scale=None,
     ):
         self.phases = tuple(phases)
         self.state_names = tuple(state_names)
@@ -188,7 +192,7 @@ class Problem(eqx.Module):
         self.parameters = tuple(parameters)
         self.t0 = t0
         n = len(self.state_names)
-        self.automatic_scale = state_scale is None
+        self.automatic_scale = state_scale is None if automatic_scale is None else bool(automatic_scale)
         scale = jnp.ones(n) if state_scale is None else jnp.asarray(state_scale, dtype=float)
         self.state_scale = jnp.full(n, scale) if scale.ndim == 0 else scale
         self.time_scale = jnp.asarray(time_scale, dtype=float)
@@ -312,10 +316,11 @@ class Problem(eqx.Module):
             self.inequality,
             self.parameters,
             self.t0,
-            None if self.automatic_scale else self.state_scale,
+            self.state_scale,
             self.time_scale,
             self.control_continuity,
             self.x0_bounds,
+            self.automatic_scale,
         )
 
 
