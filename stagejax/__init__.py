@@ -21,6 +21,7 @@ import jax as _jax  # noqa: E402
 _jax.config.update("jax_enable_x64", True)
 
 from ._differentiate import Optimum as Optimum  # noqa: E402
+from ._differentiate import minimize_transcribed as minimize_transcribed  # noqa: E402
 from ._differentiate import solve_transcribed as solve_transcribed  # noqa: E402
 from ._solve import OCPSolution as OCPSolution  # noqa: E402
 from ._solve import Resimulation as Resimulation  # noqa: E402

@@ -15,12 +15,13 @@ builds it by a forward simulation (`TranscribedProblem.guess`), outside the diff
 from __future__ import annotations
 
 import equinox as eqx
+import jax.numpy as jnp
 from jax import Array
 
-from .nlp import ESGRA, Solution, minimize
+from .nlp import ESGRA, Multipliers, Solution, minimize
 from .transcription import Trajectory, TranscribedProblem
 
-__all__ = ["Optimum", "solve_transcribed"]
+__all__ = ["Optimum", "minimize_transcribed", "solve_transcribed"]
 
 
 class Optimum(eqx.Module):
@@ -57,5 +58,32 @@ def solve_transcribed(
     Raises:
         EquinoxRuntimeError: with throw=True, as `stagejax.nlp.minimize`.
     """
-    sol = minimize(tp.nlp_from(z0), z0, solver=solver, throw=throw)
+    sol = minimize_transcribed(tp, z0, solver, throw=throw)
     return Optimum(sol.x, tp.unpack(sol.x), sol)
+
+
+def minimize_transcribed(
+    tp: TranscribedProblem, z0: Array, solver: ESGRA | None = None, *, throw: bool = False
+) -> Solution:
+    """`minimize` on a transcribed problem's NLP from z0, automatically scaled when its problem asks.
+
+    With `Problem.automatic_scale`, the NLP solved is that of `tp.with_state_scale(scale)` with the
+    guess's state magnitudes as the scale (`TranscribedProblem.automatic_state_scale`): its state
+    variables, defects and continuity rows are then of order one. The returned point, its objective and
+    its multipliers are mapped back to `tp`'s own units; P, Q, the violation and the history are those
+    of the problem solved.
+
+    Arguments and raises: as `solve_transcribed`.
+
+    Returns:
+        The NLP solver's `Solution`, in `tp`'s units.
+    """
+    if not tp.problem.automatic_scale:
+        return minimize(tp.nlp, z0, solver=solver, throw=throw)
+    scaled, z_factors, eq_factors = tp.with_state_scale(tp.automatic_state_scale(z0))
+    sol = minimize(scaled.nlp, jnp.asarray(z0) * z_factors, solver=solver, throw=throw)
+    m = sol.multipliers
+    multipliers = Multipliers(
+        eq=m.eq * eq_factors, ineq=m.ineq, lower=m.lower * z_factors, upper=m.upper * z_factors
+    )
+    return eqx.tree_at(lambda s: (s.x, s.multipliers), sol, (sol.x / z_factors, multipliers))

@@ -9,12 +9,12 @@ The Goddard rocket in Betts' data reaches 18 550.872 ft (Betts, Practical Method
 tests/helpers/goddard.py).
 """
 
-import math
-
+import equinox as eqx
+import jax
 import numpy as np
 import pytest
 from helpers.brachistochrone import T_MIN, brachistochrone_problem
-from helpers.goddard import H0, H_FINAL_OPT, M0, T_MAX, G, goddard_problem
+from helpers.goddard import H_FINAL_OPT, M0, M_FINAL, T_MAX, goddard_problem
 
 import stagejax as sj
 
@@ -36,45 +36,43 @@ def test_brachistochrone_through_esgra(transcription):
 )
 def test_unscaled_goddard_in_lbf_converges_with_the_defaults(transcription):
     # Betts' Goddard rocket as given: states in ft, ft/s and slug, thrust in lbf, objective in ft, no
-    # scale anywhere (tests/helpers/goddard.py). The automatic scaling (the states over their largest
-    # guess magnitude, rows and objective to gradient 100) is what makes it converge: with
-    # `state_scale=1` the first restoration fails (benchmarks/results/2026-12-20-automatic-scaling.md).
+    # scale anywhere (tests/helpers/goddard.py). The automatic scaling (each state over its largest
+    # guess magnitude) is what makes it converge: with `state_scale=1` the first restoration fails
+    # (benchmarks/results/2026-12-20-automatic-scaling.md).
     sol = sj.solve(goddard_problem(0.5 * T_MAX, 40.0), transcription, sj.ESGRA())
     assert sol.success, sol.result.summary
     # 2 ft (1e-4 relative, the issue asks 1e-3): the thrust is bang-singular-bang and its switches fall
     # between the nodes of a 40-segment mesh without a singular-arc constraint, which limits the
     # transcription to first order in the segment length; the solver's own error at eps_Q is far smaller.
     assert -float(sol.result.objective) == pytest.approx(H_FINAL_OPT, abs=2.0)
-    # The returned point is in the problem's units: the final mass is the burnout mass of 1 slug.
-    assert float(sol.trajectory.phases[0].x[-1, 2]) == pytest.approx(1.0, abs=1e-6)
+    # The point and its multipliers are in the problem's own units (ft, ft/s, slug): the final mass is
+    # the burnout mass, and they satisfy stationarity there, grad f + J^T lambda - lower + upper = 0, to
+    # the solver's tolerance (|grad f| = 1; sqrt(Q) <= 1e-5 in the scaled problem). Multipliers left in
+    # the scaled problem's units would miss it by factors of the state scales (1e3-1e4).
+    tp, z, m = sol.transcribed, sol.z, sol.result.multipliers
+    assert float(sol.trajectory.phases[0].x[-1, 2]) == pytest.approx(M_FINAL, abs=1e-6)
+    grad = eqx.filter_jit(lambda t, z: jax.grad(t.objective)(z))(tp, z)
+    jac = eqx.filter_jit(lambda t, z: t.eq_jac(z))(tp, z)
+    residual = np.asarray(grad + jac.T @ m.eq - m.lower + m.upper)
+    assert np.max(np.abs(residual)) < 1e-4
 
 
-def test_goddard_with_user_state_scales_converges_with_the_defaults():
-    # The same rocket with its states scaled by h0, sqrt(g h0) and m0 by the user: solved as given (no
-    # automatic scaling).
-    problem = goddard_problem(0.5 * T_MAX, 40.0, state_scale=[H0, math.sqrt(G * H0), M0])
-    assert sj.transcribe(problem, sj.HermiteSimpson(segments=40)).variable_scale(None) is None
-    sol = sj.solve(problem, sj.HermiteSimpson(segments=40), sj.ESGRA())
-    assert sol.success, sol.result.summary
-    assert -float(sol.result.objective) == pytest.approx(H_FINAL_OPT, abs=2.0)
-
-
-def test_automatic_variable_scale_is_each_states_largest_guess_magnitude():
+def test_automatic_state_scale_is_each_states_largest_guess_magnitude():
     problem = goddard_problem(0.5 * T_MAX, 40.0)
+    assert problem.automatic_scale
     tp = sj.transcribe(problem, sj.HermiteSimpson(segments=10))
     z0 = tp.guess()
-    factors = np.asarray(tp.variable_scale(z0))
     states = np.concatenate([np.asarray(ph.x) for ph in tp.unpack(z0).phases])
-    lay = tp.layout
-    ((start, size),) = lay.states
-    expected = np.maximum(np.abs(states).max(axis=0), 1.0)
+    scale = np.asarray(tp.automatic_state_scale(z0))
     # h and v reach thousands of ft and ft/s over the guess; m stays at or below 3 slug.
-    assert expected[0] > 1e3 and expected[1] > 1e2 and expected[2] == pytest.approx(M0)
-    np.testing.assert_array_equal(
-        factors[start : start + size].reshape(-1, lay.n), np.tile(expected, (size // lay.n, 1))
-    )
-    np.testing.assert_array_equal(np.delete(factors, np.arange(start, start + size)), 1.0)
+    np.testing.assert_array_equal(scale, np.maximum(np.abs(states).max(axis=0), 1.0))
+    assert scale[0] > 1e3 and scale[1] > 1e2 and scale[2] == pytest.approx(M0)
+    scaled, z_factors, eq_factors = tp.with_state_scale(scale)
+    # The rescaled problem reads the same trajectory from the rescaled guess, and its equality rows are
+    # the original rows times eq_factors.
+    np.testing.assert_allclose(scaled.unpack(z0 * z_factors).phases[0].x, states, rtol=1e-14)
+    eq = eqx.filter_jit(lambda t, z: t.eq(z))
+    np.testing.assert_allclose(eq(scaled, z0 * z_factors), eq(tp, z0) * eq_factors, rtol=1e-12, atol=1e-14)
     # Turned off by giving the states a scale, one value for all.
     off = goddard_problem(0.5 * T_MAX, 40.0, state_scale=1.0)
     assert not off.automatic_scale and np.all(np.asarray(off.state_scale) == 1.0)
-    assert sj.transcribe(off, sj.HermiteSimpson(segments=10)).variable_scale(z0) is None

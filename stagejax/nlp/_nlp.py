@@ -37,8 +37,8 @@ class NLP(eqx.Module):
             scales down every constraint row and the objective whose gradient in y at the guess exceeds
             100 (to 100, as IPOPT's gradient-based scaling). It returns x, the objective, the multipliers
             and the violation in the NLP's own units; P, Q and the history are the scaled problem's,
-            where eps_P and eps_Q apply. None (the default): the NLP is solved as given. A transcribed
-            problem fills it from the guess when its states have no scale (`TranscribedProblem.nlp_from`).
+            where eps_P and eps_Q apply. None (the default): the NLP is solved as given. (Transcribed
+            problems scale themselves through their state scale, `stagejax.minimize_transcribed`.)
     """
 
     objective: Callable[[Array], Array]

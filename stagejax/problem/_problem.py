@@ -131,12 +131,11 @@ class Problem(eqx.Module):
         parameters: the static parameters.
         t0: start time of the first phase [s].
         state_scale: reference magnitude of each state (the NLP works in x / state_scale): n values, or
-            one for all. None (the default) scales automatically: the solver then works in the states
-            divided by their largest magnitude over the guess, never below 1 (`state_scale` itself stays
-            1; `TranscribedProblem.variable_scale`). Give `state_scale=1` to turn the scaling off.
-        automatic_scale: whether the solver scales automatically on top of `state_scale` (the states by
-            their largest guess magnitude, rows and objective by their gradients; `stagejax.NLP.scale`).
-            None (the default): exactly when `state_scale` is None.
+            one for all. None (the default) scales automatically: `state_scale` is 1 and the solve works
+            in the states divided by their largest magnitude over the guess, never below 1
+            (`stagejax.minimize_transcribed`). Give `state_scale=1` to turn the scaling off.
+        automatic_scale: whether the solve rescales the states by the guess's magnitudes on top of a
+            given `state_scale`. None (the default): exactly when `state_scale` is None.
         time_scale: reference time [s] for free durations.
         control_continuity: whether controls are continuous between phases (Eq. 23); a link between two
             parameter-free laws (e.g. two gravity turns) is implied by state continuity and is skipped.

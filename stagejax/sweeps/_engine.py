@@ -20,7 +20,8 @@ from jax import Array, lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._cache import compile_program
-from ..nlp import ESGRA, Flat, Multipliers, compiler_options, minimize
+from .._differentiate import minimize_transcribed
+from ..nlp import ESGRA, Flat, Multipliers, compiler_options
 from ._family import AbstractFamily
 from ._sensitivity import lagrangian_gradient
 
@@ -57,7 +58,7 @@ def _case(family: AbstractFamily, row, z0, solver: ESGRA) -> CaseResult:
         return family.build(dict(zip(names, r, strict=True)))
 
     tp = build(row)
-    sol = minimize(tp.nlp_from(z0), z0, solver=solver, throw=False)
+    sol = minimize_transcribed(tp, z0, solver)
     return CaseResult(
         z=sol.x,
         objective=tp.objective(sol.x),

@@ -229,40 +229,51 @@ class TranscribedProblem(eqx.Module):
             jac_entries=self.jacobian_entries,
         )
 
-    def variable_scale(self, z0: Array) -> Array | None:
-        """The automatic scale of the decision variables for the guess z0, or None when the problem's
-        `state_scale` was given (its scaling is the user's).
+    def automatic_state_scale(self, z0: Array) -> Array:
+        """Each state's largest magnitude over the state points of the guess z0 (all phases), never
+        below 1: the state scale that automatic scaling solves with (`Problem.automatic_scale`).
 
-        Each state's entries are scaled by its largest magnitude over the guess's state points of all
-        phases, never below 1 (a state that stays under one unit is left as it is); durations,
-        parameters and law parameters keep scale 1 (`time_scale` and `Parameter.scale` are theirs).
-        Traceable: a sweep computes it per case inside its compiled batch.
-
-        Arguments:
-            z0: (n,) the guess.
-
-        Returns:
-            (n,) positive factors (the solver works in z / factors), or None.
+        Traceable (a sweep computes it inside its compiled batch) and not differentiated: the optimum
+        does not depend on the scale it is computed in.
         """
-        if not self.problem.automatic_scale:
-            return None
         lay = self.layout
-        z0 = jnp.asarray(z0)
+        z0 = jax.lax.stop_gradient(jnp.asarray(z0))
         states = jnp.concatenate([z0[s : s + k].reshape(-1, lay.n) for s, k in lay.states])
         magnitude = jnp.max(jnp.abs(states * self.problem.state_scale), axis=0)
-        per_state = jnp.maximum(jnp.where(jnp.isfinite(magnitude), magnitude, 1.0), 1.0)
-        per_state = per_state / self.problem.state_scale
-        factors = jnp.ones(lay.size, z0.dtype)
-        for s, k in lay.states:
-            factors = factors.at[s : s + k].set(jnp.tile(per_state, k // lay.n))
-        return factors
+        return jnp.maximum(jnp.where(jnp.isfinite(magnitude), magnitude, 1.0), 1.0)
 
-    def nlp_from(self, z0: Array):
-        """`nlp` with the automatic variable scale of the guess z0 (`variable_scale`), the NLP that
-        `stagejax.solve` and the sweeps hand to the solver."""
-        return eqx.tree_at(
-            lambda nlp: nlp.scale, self.nlp, self.variable_scale(z0), is_leaf=lambda x: x is None
+    def with_state_scale(self, scale: Array) -> tuple[TranscribedProblem, Array, Array]:
+        """This problem with another state scale, and the factors between the two.
+
+        Arguments:
+            scale: (n,) the new state scale.
+
+        Returns:
+            (tp, z_factors, eq_factors): the rescaled problem (its `Problem.state_scale` and its bounds),
+            z_new = z * z_factors for every decision vector, and eq_new = eq * eq_factors for the
+            equality rows (the defects and the state continuity or links, which are divided by the state
+            scale; the other rows do not depend on it). Multipliers go the other way:
+            eq multipliers = new ones * eq_factors, bound multipliers = new ones * z_factors.
+        """
+        lay, prob = self.layout, self.problem
+        per_state = prob.state_scale / scale
+        z_factors = jnp.ones(lay.size, per_state.dtype)
+        for s, k in lay.states:
+            z_factors = z_factors.at[s : s + k].set(jnp.tile(per_state, k // lay.n))
+        rows_per_segment = self.method.rows_per_segment(lay.n)
+        parts = [jnp.tile(per_state, seg * rows_per_segment // lay.n) for seg in lay.segments]
+        if self.path is not None and self.path.num_eq:
+            parts.append(jnp.ones(self.path.num_eq, per_state.dtype))
+        if len(prob.phases) > 1:
+            parts.append(jnp.tile(per_state, len(prob.phases) - 1))
+        used = sum(int(a.shape[0]) for a in parts)
+        parts.append(jnp.ones(self.num_eq - used, per_state.dtype))
+        tp = eqx.tree_at(
+            lambda t: (t.problem.state_scale, t.lower, t.upper),
+            self,
+            (jnp.asarray(scale, per_state.dtype), self.lower * z_factors, self.upper * z_factors),
         )
+        return tp, z_factors, jnp.concatenate(parts)
 
     # -- conversions ------------------------------------------------------------------------------
     def encode(self, durations, p: dict, law_params, states) -> Array:
