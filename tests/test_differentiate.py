@@ -152,13 +152,7 @@ def test_payload_gradient_matches_envelope_theorem(case, derivatives):
     implicit = np.asarray(grad[:3])
     predicted = -find_vehicle(tp).mc_ref * (residual @ forward[3:, :3])
     # The residual's product is itself computed to round-off of terms ~|grad f| |dz|, far below 1e-3 of it.
-    # The left side is a difference of two derivatives of size |implicit| (1.3e3, 0.17 and 2.5 kg per unit
-    # of r2, ms02 and Isp2): each is computed to the round-off of its KKT solve, cond ~1e6 times 1e-16, so
-    # the identity is checked to 1e-10 of |implicit| besides (for ms02 that is 2e-11 kg/kg against the
-    # 4e-9 the identity predicts there).
-    difference = implicit - np.asarray(envelope)
-    allowed = 1e-3 * np.abs(predicted) + 1e-10 * np.abs(implicit)
-    assert np.all(np.abs(difference - predicted) <= allowed), (difference, predicted, allowed)
+    np.testing.assert_allclose(implicit - np.asarray(envelope), predicted, rtol=1e-3, atol=1e-12)
     # And that difference is small: Q ~ 1e-14 makes it a few 1e-8 of each derivative.
     np.testing.assert_allclose(implicit, envelope, rtol=2e-7)
 

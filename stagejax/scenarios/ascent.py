@@ -356,9 +356,6 @@ def ascent_problem(
         parameters=parameters,
         state_scale=state_scale,
         time_scale=derived["time_scale"],
-        # The non-dimensional units above, rescaled by the guess's own magnitudes for the solve: the
-        # same optimum in fewer cycles (benchmarks/results/2026-12-20-automatic-scaling.md).
-        automatic_scale=True,
     )
 
 
