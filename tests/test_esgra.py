@@ -600,6 +600,8 @@ def test_status_works_through_its_own_methods():
     assert isinstance(sol.status, Status)
     assert bool(sol.status == Status.converged) and not bool(sol.status != Status.converged)
     assert Status[sol.status] == Status[Status.converged] == sol.message
+    # Printed under its public name.
+    assert repr(sol.status) == f"stagejax.nlp.Status<{sol.message}>"
     picked = Status.where(jnp.asarray(False), Status.converged, Status.step_failed)
     assert bool(picked == Status.step_failed)
     # Threaded as an error: the message is the member's.

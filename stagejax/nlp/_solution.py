@@ -45,6 +45,10 @@ class Status(eqx.Enumeration):
     )
 
 
+# Printed as `stagejax.nlp.Status<message>`, the public name, not this module's.
+Status.__module__ = "stagejax.nlp"
+
+
 def _codes(status: Status) -> np.ndarray:
     # The member's index into `Status`: equinox offers an item's messages (`Status[item]`, one string even
     # for a batch) but no accessor for its integer code, which a batch of messages and `code` need.
