@@ -22,28 +22,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
-def with_automatic_scale(problem):
-    """The same Problem with `automatic_scale=True`."""
-    from stagejax.problem import Problem
-
-    return Problem(
-        problem.phases,
-        problem.state_names,
-        problem.control_names,
-        problem.x0,
-        problem.objective,
-        problem.equality,
-        problem.inequality,
-        problem.parameters,
-        problem.t0,
-        problem.state_scale,
-        problem.time_scale,
-        problem.control_continuity,
-        problem.x0_bounds,
-        automatic_scale=True,
-    )
-
-
 def goddard() -> None:
     from helpers.goddard import H0, H_FINAL_OPT, M0, T_MAX, G, goddard_problem
 
@@ -80,7 +58,7 @@ def vlm1(segments: int) -> None:
             for mode in ("VLM-1's own", "automatic on top"):
                 problem = vlm1_problem(scenario)
                 if mode != "VLM-1's own":
-                    problem = with_automatic_scale(problem)
+                    problem = problem.replace(automatic_scale=True)
                 method = vlm1_transcription(transcription, segments)
                 sol = sj.solve(problem, method, vlm1_solver())
                 warm = min(sj.solve(problem, method, vlm1_solver()).solve_s for _ in range(3))

@@ -81,11 +81,10 @@ def _in_original_units(sol: Solution, sc: _Scaling, nlp: NLP, me: int) -> Soluti
     the violation unscaled. P, Q and the history stay those of the scaled problem, where eps_P and eps_Q
     apply."""
     x = sol.x * sc.var
-    viol = sol.violation
-    if nlp.eq is not None:
-        viol = jnp.max(jnp.abs(nlp.eq(x)), initial=0.0)
-    if nlp.ineq is not None:
-        viol = jnp.maximum(viol if nlp.eq is not None else 0.0, jnp.max(nlp.ineq(x), initial=0.0))
+    # max(|c(x)|, max(d(x), 0)), as `violation` of the augmented problem but in the NLP's own rows.
+    rows = [jnp.abs(nlp.eq(x))] if nlp.eq is not None else []
+    rows += [nlp.ineq(x)] if nlp.ineq is not None else []
+    viol = jnp.max(jnp.concatenate(rows), initial=0.0) if rows else sol.violation
     mult = sol.multipliers
     mult = Multipliers(
         eq=mult.eq * sc.rows[:me] / sc.obj,

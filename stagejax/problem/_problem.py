@@ -304,23 +304,31 @@ class Problem(eqx.Module):
         )
         if changes:
             raise ValueError(f"unknown Phase fields {sorted(changes)}.")
-        phases = self.phases[:i] + (new,) + self.phases[i + 1 :]
-        return Problem(
-            phases,
-            self.state_names,
-            self.control_names,
-            self.x0,
-            self.objective,
-            self.equality,
-            self.inequality,
-            self.parameters,
-            self.t0,
-            self.state_scale,
-            self.time_scale,
-            self.control_continuity,
-            self.x0_bounds,
-            self.automatic_scale,
+        return self.replace(phases=self.phases[:i] + (new,) + self.phases[i + 1 :])
+
+    def replace(self, **changes) -> Problem:
+        """A copy with arguments of the constructor replaced by name (e.g. `automatic_scale=True`),
+        validated as a new problem."""
+        names = (
+            "phases",
+            "state_names",
+            "control_names",
+            "x0",
+            "objective",
+            "equality",
+            "inequality",
+            "parameters",
+            "t0",
+            "state_scale",
+            "time_scale",
+            "control_continuity",
+            "x0_bounds",
+            "automatic_scale",
         )
+        unknown = sorted(set(changes) - set(names))
+        if unknown:
+            raise ValueError(f"unknown Problem fields {unknown}; the fields are {list(names)}.")
+        return Problem(**{name: changes.get(name, getattr(self, name)) for name in names})
 
 
 def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:

@@ -24,7 +24,7 @@ from ..problem._problem import Boundary, Problem, control_links, fixed_point_gue
 from ..problem._simulate import PhaseHistory, control_values, guess_parameters, simulate_phases
 from ._base import AbstractTranscription
 from ._colouring import ColoredJacobian, band_structure, color_pattern, row_patterns
-from ._grid import Decoded, Layout, boundary_of, decision_bounds, decode, encode, grid
+from ._grid import Decoded, Grid, Layout, boundary_of, decision_bounds, decode, encode, grid
 from ._path import PathLayout, check_finite_at, path_eq, path_ineq, split_path_rows
 
 
@@ -69,6 +69,8 @@ class TranscribedProblem(eqx.Module):
     structure: GramStructure | None = None
     path: PathLayout | None = eqx.field(static=True, default=None)
     ineq_pattern: ColoredJacobian | None = None
+    # Where each block of constraint rows lives (`layout`, `path` and the row counts are its fields too).
+    grid: Grid | None = eqx.field(static=True, default=None)
 
     # -- decoding ---------------------------------------------------------------------------------
     def decode(self, z: Array) -> Decoded:
@@ -255,25 +257,25 @@ class TranscribedProblem(eqx.Module):
             scale; the other rows do not depend on it). Multipliers go the other way:
             eq multipliers = new ones * eq_factors, bound multipliers = new ones * z_factors.
         """
-        lay, prob = self.layout, self.problem
-        per_state = prob.state_scale / scale
-        z_factors = jnp.ones(lay.size, per_state.dtype)
-        for s, k in lay.states:
-            z_factors = z_factors.at[s : s + k].set(jnp.tile(per_state, k // lay.n))
-        rows_per_segment = self.method.rows_per_segment(lay.n)
-        parts = [jnp.tile(per_state, seg * rows_per_segment // lay.n) for seg in lay.segments]
-        if self.path is not None and self.path.num_eq:
-            parts.append(jnp.ones(self.path.num_eq, per_state.dtype))
-        if len(prob.phases) > 1:
-            parts.append(jnp.tile(per_state, len(prob.phases) - 1))
-        used = sum(int(a.shape[0]) for a in parts)
-        parts.append(jnp.ones(self.num_eq - used, per_state.dtype))
+        n = self.layout.n
+        per_state = self.problem.state_scale / scale
+
+        def factors(size, blocks):
+            # Ones, and the per-state factors over each block of state-ordered entries.
+            out = jnp.ones(size, per_state.dtype)
+            for start, k in blocks:
+                out = out.at[start : start + k].set(jnp.tile(per_state, k // n))
+            return out
+
+        g = self.grid
+        z_factors = factors(self.layout.size, self.layout.states)
+        eq_factors = factors(self.num_eq, (*g.defects, g.continuity))
         tp = eqx.tree_at(
             lambda t: (t.problem.state_scale, t.lower, t.upper),
             self,
             (jnp.asarray(scale, per_state.dtype), self.lower * z_factors, self.upper * z_factors),
         )
-        return tp, z_factors, jnp.concatenate(parts)
+        return tp, z_factors, eq_factors
 
     # -- conversions ------------------------------------------------------------------------------
     def encode(self, durations, p: dict, law_params, states) -> Array:
@@ -415,6 +417,7 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         band,
         path=g.path,
         ineq_pattern=ineq_pattern,
+        grid=g,
     )
 
 
