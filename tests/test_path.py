@@ -66,6 +66,9 @@ METHODS = {
     "hs": sj.HermiteSimpson(segments=(8, 8)),
     "hs-separated": sj.HermiteSimpson(segments=(6, 6), compressed=False),
     "ms": sj.MultipleShooting(segments=(8, 8)),
+    # Two steps per segment: the path points are then the free control's nodes and midpoints, where its
+    # path equality can hold (at more points per segment it would over-determine the control).
+    "ms-substeps": sj.MultipleShooting(segments=(5, 5), substeps=2, path_substeps=True),
 }
 
 
@@ -200,6 +203,32 @@ def test_active_path_inequality_agrees_between_transcriptions():
             assert np.min(lam) >= 0.0
     assert times["hs"] > B.PUBLISHED_TIME + 0.01
     assert abs(times["hs"] - times["ms"]) < 1e-3
+
+
+def test_shooting_path_limit_between_the_nodes():
+    # Shooting enforces the wall at its nodes only by default; between them the integrated trajectory
+    # crosses it where the optimum rides along it: the nodes-only optimum of the test above, read at the
+    # ends of its integration steps (the same decision vector, transcribed with path_substeps), breaks
+    # the wall there. With path_substeps the wall holds at those points too (P <= 1e-20) and the optimum
+    # is at least as slow. Two steps per segment, where the piecewise-linear theta (one value per node)
+    # can keep the state on the wall at every path point; at four, the wall's active points outnumber
+    # the control's values along the arc and ESGRA stops at Q ~ 2e-19 with step_failed (degenerate
+    # multipliers).
+    problem = _brachistochrone(path_ineq=Wall())
+    at_nodes = sj.solve(problem, sj.MultipleShooting(segments=40))
+    assert at_nodes.success, at_nodes.result.message
+    probe = transcribe(problem, sj.MultipleShooting(segments=40, path_substeps=True))
+    crossed = probe.path_values(at_nodes.z)["slide"]["ineq"][:, 0]
+    assert crossed.shape == (161,)
+    assert np.max(crossed[0::4]) < 1e-9  # it holds at the nodes...
+    assert np.max(crossed) > 1e-5  # ...and crosses between them (by ~1e-4 of the wall's scale)
+    inside = sj.solve(problem, sj.MultipleShooting(segments=40, substeps=2, path_substeps=True))
+    assert inside.success, inside.result.message
+    vals = inside.transcribed.path_values(inside.z)["slide"]
+    assert vals["ineq"].shape == (81, 2) and vals["t"].shape == (81,)
+    assert np.max(vals["ineq"]) < 1e-9
+    t_nodes, t_inside = (float(s.trajectory.durations[0]) for s in (at_nodes, inside))
+    assert t_nodes - 1e-6 <= t_inside < t_nodes + 1e-3
 
 
 # -- bad input ------------------------------------------------------------------------------------

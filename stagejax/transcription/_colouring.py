@@ -181,8 +181,9 @@ def row_patterns(problem: Problem, method, grid: Grid) -> RowPatterns:
         if k_eq == 0 and k_in == 0:
             continue
         pts = method.path_points(s)
+        since = pts.taus if pts.since is None else pts.since
         for q, tau in enumerate(pts.taus):
-            cols = glob + law_columns(problem, grid, i, tau, tau)
+            cols = glob + law_columns(problem, grid, i, since[q], tau)
             for j in pts.state_points[q]:
                 cols += lay.point_cols(i, j)
             row = _row(cols)

@@ -23,15 +23,22 @@ class MultipleShooting(AbstractTranscription):
         segments: segments per phase (an integer, or one per phase).
         solver: a diffrax solver (explicit Runge-Kutta; default None: `diffrax.Tsit5()`, fifth order).
         substeps: fixed integration steps per segment.
+        path_substeps: enforce the phases' path constraints at the end of every integration step inside
+            a segment as well as at the shooting nodes (default False: at the nodes only, where a limit
+            can be exceeded in between). The states there come from the same fixed-step integration as
+            the defects, so each path row depends on its segment's start state and controls only.
     """
 
     # None rather than a Tsit5 instance: diffrax is imported where the defects are traced, not with stagejax.
     solver: object = None
     substeps: int = eqx.field(static=True, default=4)
+    path_substeps: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer; got {self.substeps}.")
+        if not isinstance(self.path_substeps, bool):
+            raise ValueError(f"path_substeps must be True or False; got {self.path_substeps!r}.")
 
     def num_points(self, segments):
         return segments + 1
@@ -43,18 +50,51 @@ class MultipleShooting(AbstractTranscription):
         return n
 
     def path_points(self, segments):
-        # The shooting nodes; the last one joins the last segment's block.
-        K = self.num_points(segments)
+        # The shooting nodes (the last one joins the last segment's block); with path_substeps, the
+        # ends of the integration steps inside each segment too, which depend on the segment's start.
+        if not self.path_substeps:
+            K = self.num_points(segments)
+            return PathPoints(
+                tuple(float(t) for t in self.point_taus(segments)),
+                tuple((j,) for j in range(K)),
+                tuple(min(j, segments - 1) for j in range(K)),
+            )
+        S = self.substeps
+        K = segments * S + 1
+        segment = tuple(min(q // S, segments - 1) for q in range(K))
         return PathPoints(
-            tuple(float(t) for t in self.point_taus(segments)),
-            tuple((j,) for j in range(K)),
-            tuple(min(j, segments - 1) for j in range(K)),
+            tuple(q / (segments * S) for q in range(K)),
+            tuple((q // S,) if q % S == 0 else (segment[q],) for q in range(K)),
+            segment,
+            tuple(q / (segments * S) if q % S == 0 else segment[q] / segments for q in range(K)),
         )
 
     def path_states(self, problem, groups, d):
-        return state_path_states(problem, d)
+        if not self.path_substeps:
+            return state_path_states(problem, d)
+        S = self.substeps
+        steps = self._integrate(problem, groups, d)  # per phase (S, segments, n): the steps' end states
+        out = []
+        for i in range(len(problem.phases)):
+            X = d.states[i]
+            segs = X.shape[0] - 1
+            inside = jnp.swapaxes(steps[i][: S - 1], 0, 1) * problem.state_scale  # (segments, S - 1, n)
+            xs = jnp.concatenate(
+                [jnp.concatenate([X[:-1, None], inside], axis=1).reshape(-1, X.shape[1]), X[-1:]]
+            )
+            taus = jnp.linspace(0.0, 1.0, segs * S + 1)
+            ts = d.t_start[i] + d.durations[i] * taus
+            out.append((ts, xs, controls_at(problem, i, d.law_params[i], taus, ts, xs, d.p)))
+        return out
 
     def defects(self, problem, groups, d):
+        ends = self._integrate(problem, groups, d)
+        return [ends[i][-1] - d.states[i][1:] / problem.state_scale for i in range(len(ends))]
+
+    def _integrate(self, problem, groups, d):
+        """Per phase, (steps, segments, n): every segment's scaled state (x / state_scale) at the end of
+        each integration step (with `path_substeps`; else at the last), all segments of every phase
+        integrated by one diffrax solve."""
         # One diffrax solve integrates every segment of every phase at once, in segment-local time
         # s in [0, 1]: the vector field evaluates the controls phase by phase and the dynamics of all
         # segments in one stacked call.
@@ -78,6 +118,8 @@ class MultipleShooting(AbstractTranscription):
         import diffrax
 
         y0 = jnp.concatenate([X[i][:-1] for i in range(P)]) / scale
+        # Every step's end state only where path constraints ask for them; the defects need the last.
+        save = diffrax.SaveAt(steps=True) if self.path_substeps else diffrax.SaveAt(t1=True)
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(field),
             diffrax.Tsit5() if self.solver is None else self.solver,
@@ -85,9 +127,10 @@ class MultipleShooting(AbstractTranscription):
             t1=1.0,
             dt0=1.0 / self.substeps,
             y0=y0,
+            saveat=save,
             stepsize_controller=diffrax.ConstantStepSize(),
             adjoint=diffrax.ForwardMode(),
             max_steps=self.substeps + 1,
         )
-        ends = jnp.split(sol.ys[-1], sizes)
-        return [ends[i] - X[i][1:] / scale for i in range(P)]
+        ys = sol.ys[: self.substeps] if self.path_substeps else sol.ys
+        return jnp.split(ys, sizes, axis=1)

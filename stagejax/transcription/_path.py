@@ -2,7 +2,8 @@
 
 A phase's path equalities and inequalities (`Phase.path_eq`, `Phase.path_ineq`, and the control bounds of
 its parametric laws) are enforced at the transcription's path points (`AbstractTranscription.path_points`:
-Hermite-Simpson's nodes and midpoints, the shooting nodes). Each point's rows depend only on the state
+Hermite-Simpson's nodes and midpoints, the shooting nodes, and with `MultipleShooting(path_substeps=True)`
+the integrator's steps inside each segment too). Each point's rows depend only on the state
 points and law parameters that give the state and controls there, plus the global columns (durations,
 parameters): they are local to the mesh, so they join the coloured sparse Jacobian without adding colours
 of their own, and in the Gram structure they sit in the band beside the defect rows of their segment
@@ -33,11 +34,15 @@ class PathPoints:
         taus: normalised phase times.
         state_points: indices of the phase's state points the state at the point depends on.
         segment: the segment whose Gram block the point's rows join.
+        since: the normalised time from which the controls shape the state at the point (None: each
+            point's own time): a point inside a shooting segment depends on the controls from the
+            segment's start on.
     """
 
     taus: tuple[float, ...]
     state_points: tuple[tuple[int, ...], ...]
     segment: tuple[int, ...]
+    since: tuple[float, ...] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
