@@ -13,6 +13,8 @@ here (1e-16 ends in `step_failed` at Q ~ 1e-14, the round-off floor of this prob
 the references can confirm: the tolerances below follow from it.
 """
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -92,19 +94,35 @@ def _envelope_and_residual(tp, base, z, multipliers):
     return jnp.stack([envelope.r[1], envelope.ms0[1], envelope.isp[1]]), jax.grad(lagrangian)(z)
 
 
-@pytest.fixture(scope="module", params=["1", "2"])
-def case(request):
-    tp = transcribe(vlm1_problem(request.param), vlm1_transcription("collocation", SEGMENTS))
+@functools.cache
+def _case(scenario):
+    tp = transcribe(vlm1_problem(scenario), vlm1_transcription("collocation", SEGMENTS))
     base = VehicleValues.of(find_vehicle(tp))
     return tp, base, _theta0(tp, base), tp.guess()
 
 
-@pytest.fixture(scope="module")
-def derivatives(case):
-    tp, base, theta, z0 = case
+@functools.cache
+def _derivatives_at_theta0(scenario):
+    # Kept per scenario: the design-loop test takes scenario 1's optimum from here too.
+    tp, base, theta, z0 = _case(scenario)
     values, sol, forward, grad = _derivatives(tp, base, theta, z0)
     assert bool(sol.success)
     return values, sol, forward, grad
+
+
+@pytest.fixture(scope="module", params=["1", "2"])
+def scenario(request):
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def case(scenario):
+    return _case(scenario)
+
+
+@pytest.fixture(scope="module")
+def derivatives(scenario):
+    return _derivatives_at_theta0(scenario)
 
 
 @pytest.fixture(scope="module")
@@ -192,14 +210,12 @@ def test_design_loop_by_grad_reaches_scenario_1():
     # jax.grad of the payload through the solve, against scenario 1, where k2 is a variable of one NLP:
     # the loop must end at scenario 1's k2 and payload, and the payload of a fixed k2 cannot exceed the
     # free-k2 optimum beyond the solver's tolerance.
-    from stagejax import solve
-    from stagejax.scenarios.vlm1 import vlm1_solver
+    # Scenario 1's optimum is the one the derivative tests above use (eps_q = 1e-12, tighter than the
+    # loop's own solves at vlm1_solver()'s 1e-8).
     from stagejax.scenarios.vlm1_design import optimize_stage2_propellant
 
-    free = solve(vlm1_problem("1"), vlm1_transcription("collocation", SEGMENTS), vlm1_solver())
-    assert free.success, free.status
-    k2_free = float(free.trajectory.p["k2"])
-    payload_free = float(find_vehicle(free.problem).payload_mass(free.trajectory.p["kc"]))
+    values, _, _, _ = _derivatives_at_theta0("1")
+    payload_free, k2_free = float(values[0]), float(values[1])
     design = optimize_stage2_propellant(k0=1.0, segments=SEGMENTS)
     history = design.history
     assert design.converged, history

@@ -77,6 +77,16 @@ def test_limits_apply_where_they_mean_something():
     assert problem_limits(vlm1_problem("1", max_q=MAX_Q)) == {"max_q_pa": MAX_Q, "max_axial_g": None}
 
 
+def test_shooting_enforces_limits_between_its_nodes():
+    # With limits, shooting checks them at the end of every integration step, not only at the nodes:
+    # 4 steps per segment, so 4 * 5 + 1 path points per phase at 5 segments (collocation: 2 * 5 + 1).
+    assert not vlm1_transcription("shooting", 5).path_substeps
+    with_limits = transcribe(vlm1_problem("1", max_q=MAX_Q), vlm1_transcription("shooting", 5, limits=True))
+    assert with_limits.method.path_substeps and with_limits.path.points[0] == 21
+    colloc = transcribe(vlm1_problem("1", max_q=MAX_Q), vlm1_transcription("collocation", 5, limits=True))
+    assert colloc.path.points[0] == 11
+
+
 def test_a_new_limit_value_keeps_the_compiled_program():
     # The limits are array leaves: the solve program's key (structure, code, static values) is the same
     # for two values; without a limit the problem has other rows, hence another program.

@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 
 from ..problem import Problem
-from .ascent import AscentConstraints, AscentGuess, ascent_problem
+from .ascent import AscentConstraints, AscentGuess, ascent_problem, problem_limits
 from .vehicle_data import VehicleData, load_vehicle_data
 
 SCENARIOS = {
@@ -103,8 +103,13 @@ DEFAULT_SEGMENTS = 20
 SWEEP_SEGMENTS = 10
 
 
-def vlm1_transcription(kind: str = "collocation", segments: int = DEFAULT_SEGMENTS):
+def vlm1_transcription(kind: str = "collocation", segments: int = DEFAULT_SEGMENTS, limits: bool = False):
     """The transcription of a VLM-1 run: "collocation" (Hermite-Simpson) or "shooting" (multiple shooting).
+
+    With `limits` (a problem with structural limits, which are path constraints), shooting enforces them
+    at the end of every integration step inside a segment too (`MultipleShooting(path_substeps=True)`),
+    not only at its nodes, between which the dynamic pressure would otherwise peak above the limit;
+    collocation enforces them at its nodes and midpoints either way.
 
     Raises:
         ValueError: for an unknown kind or a segment count below 1.
@@ -115,7 +120,9 @@ def vlm1_transcription(kind: str = "collocation", segments: int = DEFAULT_SEGMEN
         raise ValueError(f"unknown transcription {kind!r}; choose one of {list(TRANSCRIPTIONS)}.")
     if not isinstance(segments, int) or segments < 1:
         raise ValueError(f"segments must be a positive integer; got {segments!r}.")
-    return HermiteSimpson(segments=segments) if kind == "collocation" else MultipleShooting(segments=segments)
+    if kind == "collocation":
+        return HermiteSimpson(segments=segments)
+    return MultipleShooting(segments=segments, path_substeps=bool(limits))
 
 
 def solve_vlm1(
@@ -158,7 +165,8 @@ def solve_vlm1(
             scenario, data=data, free_attitude=free_attitude, max_q=max_q, max_axial_g=max_axial_g
         )
     solver = vlm1_solver() if solver is None else solver
-    return solve(problem, vlm1_transcription(transcription, segments), solver, guess=guess)
+    limits = any(value is not None for value in problem_limits(problem).values())
+    return solve(problem, vlm1_transcription(transcription, segments, limits), solver, guess=guess)
 
 
 def vlm1_solver():

@@ -181,7 +181,8 @@ def vlm1_family(
     """
     data = load_vehicle_data() if data is None else data
     problem = vlm1_problem(scenario, data=data, max_q=max_q, max_axial_g=max_axial_g)
-    tp = transcribe(problem, vlm1_transcription(transcription, segments))
+    limits = max_q is not None or max_axial_g is not None
+    tp = transcribe(problem, vlm1_transcription(transcription, segments, limits))
     return VLM1Family(tp, scenario)
 
 
