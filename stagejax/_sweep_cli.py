@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,8 +119,21 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def rates(cases: int, solve_s: float, command_s: float) -> str:
+    """The summary's throughput: cases per minute of solving, and of the whole command since it started
+    (after Python's start-up: compiling or loading the programs, the nominal solve, the files and the
+    figures included)."""
+    if cases <= 0 or solve_s <= 0:
+        return ""
+    return (
+        f", {60.0 * cases / solve_s:.0f} cases per minute of solving, "
+        f"{60.0 * cases / command_s:.0f} per minute for the whole command"
+    )
+
+
 def run_sweep_command(args) -> int:
     """Handler of `stagejax sweep vlm1`: run the sweep, print a summary, return the exit code."""
+    started = time.perf_counter()
     if args.num_processes > 1 or args.coordinator is not None:
         from .sweeps import initialize_distributed
 
@@ -175,8 +189,7 @@ def run_sweep_command(args) -> int:
         return 2
     converged = np.asarray(result.converged, dtype=bool)
     payload = np.asarray(result.table["payload_kg"], dtype=float)
-    per_minute = 60.0 * result.cases_solved / result.solve_s if result.solve_s > 0 else 0.0
-    rate = f", {per_minute:.0f} cases per minute" if per_minute else ""
+    rate = rates(result.cases_solved, result.solve_s, time.perf_counter() - started)
     print(
         f"{converged.sum()}/{converged.size} cases converged; payload {np.nanmin(payload):.2f} .. "
         f"{np.nanmax(payload):.2f} kg (nominal {result.nominal.get('payload_kg', float('nan')):.2f} kg); "

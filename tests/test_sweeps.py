@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 import stagejax as sj
-from stagejax._sweep_cli import add_sweep_subparser, parse_axis
+from stagejax._sweep_cli import add_sweep_subparser, parse_axis, rates
 from stagejax.nlp import Status
 from stagejax.physics.vehicle import Vehicle
 from stagejax.scenarios._vehicle_values import (
@@ -136,6 +136,12 @@ def test_cli_parsing():
     )
     assert [n for n, _ in args.grid] == ["r2", "ms02"] and args.segments == 4 and args.scenario == "2"
     assert callable(args.handler)
+
+
+def test_summary_rates():
+    # Solving alone and the whole command: a warm 144-case sweep that solves in 10 s of a 15 s command.
+    assert rates(144, 10.0, 15.0) == ", 864 cases per minute of solving, 576 per minute for the whole command"
+    assert rates(0, 0.0, 3.0) == ""  # every batch came from the checkpoints
 
 
 def test_bad_arguments():
