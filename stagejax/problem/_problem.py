@@ -9,6 +9,7 @@ added by the transcription.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -309,22 +310,7 @@ class Problem(eqx.Module):
     def replace(self, **changes) -> Problem:
         """A copy with arguments of the constructor replaced by name (e.g. `automatic_scale=True`),
         validated as a new problem."""
-        names = (
-            "phases",
-            "state_names",
-            "control_names",
-            "x0",
-            "objective",
-            "equality",
-            "inequality",
-            "parameters",
-            "t0",
-            "state_scale",
-            "time_scale",
-            "control_continuity",
-            "x0_bounds",
-            "automatic_scale",
-        )
+        names = [field.name for field in dataclasses.fields(self)]  # the constructor's arguments
         unknown = sorted(set(changes) - set(names))
         if unknown:
             raise ValueError(f"unknown Problem fields {unknown}; the fields are {list(names)}.")

@@ -126,6 +126,11 @@ def phase_limits(dynamics: AscentDynamics, aero: bool, burning: bool, max_q, max
     return StructuralLimits(dynamics, q, n)
 
 
+def has_limits(problem: Problem) -> bool:
+    """Whether an ascent problem flies under a structural limit (`problem_limits`)."""
+    return any(value is not None for value in problem_limits(problem).values())
+
+
 def problem_limits(problem: Problem) -> dict[str, float | None]:
     """The structural limits of an ascent problem: {"max_q_pa": ..., "max_axial_g": ...}, None if absent."""
     out = {"max_q_pa": None, "max_axial_g": None}

@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 
 from ..problem import Problem
-from .ascent import AscentConstraints, AscentGuess, ascent_problem, problem_limits
+from .ascent import AscentConstraints, AscentGuess, ascent_problem, has_limits
 from .vehicle_data import VehicleData, load_vehicle_data
 
 SCENARIOS = {
@@ -165,8 +165,8 @@ def solve_vlm1(
             scenario, data=data, free_attitude=free_attitude, max_q=max_q, max_axial_g=max_axial_g
         )
     solver = vlm1_solver() if solver is None else solver
-    limits = any(value is not None for value in problem_limits(problem).values())
-    return solve(problem, vlm1_transcription(transcription, segments, limits), solver, guess=guess)
+    method = vlm1_transcription(transcription, segments, has_limits(problem))
+    return solve(problem, method, solver, guess=guess)
 
 
 def vlm1_solver():

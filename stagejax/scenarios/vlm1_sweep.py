@@ -38,7 +38,7 @@ from ._vehicle_values import (
     set_vehicle_values,
     values_for,
 )
-from .ascent import flight_loads
+from .ascent import flight_loads, has_limits
 from .vehicle_data import VehicleData, load_vehicle_data
 from .vlm1 import SWEEP_SEGMENTS, vlm1_problem, vlm1_solver, vlm1_transcription
 
@@ -181,8 +181,7 @@ def vlm1_family(
     """
     data = load_vehicle_data() if data is None else data
     problem = vlm1_problem(scenario, data=data, max_q=max_q, max_axial_g=max_axial_g)
-    limits = max_q is not None or max_axial_g is not None
-    tp = transcribe(problem, vlm1_transcription(transcription, segments, limits))
+    tp = transcribe(problem, vlm1_transcription(transcription, segments, has_limits(problem)))
     return VLM1Family(tp, scenario)
 
 

@@ -73,7 +73,7 @@ class MultipleShooting(AbstractTranscription):
         if not self.path_substeps:
             return state_path_states(problem, d)
         S = self.substeps
-        steps = self._integrate(problem, groups, d)  # per phase (S, segments, n): the steps' end states
+        steps = self._integrate(problem, groups, d, every_step=True)  # per phase (S, segments, n)
         out = []
         for i in range(len(problem.phases)):
             X = d.states[i]
@@ -88,13 +88,13 @@ class MultipleShooting(AbstractTranscription):
         return out
 
     def defects(self, problem, groups, d):
-        ends = self._integrate(problem, groups, d)
+        ends = self._integrate(problem, groups, d, every_step=False)
         return [ends[i][-1] - d.states[i][1:] / problem.state_scale for i in range(len(ends))]
 
-    def _integrate(self, problem, groups, d):
+    def _integrate(self, problem, groups, d, every_step: bool):
         """Per phase, (steps, segments, n): every segment's scaled state (x / state_scale) at the end of
-        each integration step (with `path_substeps`; else at the last), all segments of every phase
-        integrated by one diffrax solve."""
+        each integration step (`every_step`, for the path points) or of the last one only (the defects),
+        all segments of every phase integrated by one diffrax solve."""
         # One diffrax solve integrates every segment of every phase at once, in segment-local time
         # s in [0, 1]: the vector field evaluates the controls phase by phase and the dynamics of all
         # segments in one stacked call.
@@ -118,8 +118,6 @@ class MultipleShooting(AbstractTranscription):
         import diffrax
 
         y0 = jnp.concatenate([X[i][:-1] for i in range(P)]) / scale
-        # Every step's end state only where path constraints ask for them; the defects need the last.
-        save = diffrax.SaveAt(steps=True) if self.path_substeps else diffrax.SaveAt(t1=True)
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(field),
             diffrax.Tsit5() if self.solver is None else self.solver,
@@ -127,10 +125,10 @@ class MultipleShooting(AbstractTranscription):
             t1=1.0,
             dt0=1.0 / self.substeps,
             y0=y0,
-            saveat=save,
+            saveat=diffrax.SaveAt(steps=True) if every_step else diffrax.SaveAt(t1=True),
             stepsize_controller=diffrax.ConstantStepSize(),
             adjoint=diffrax.ForwardMode(),
             max_steps=self.substeps + 1,
         )
-        ys = sol.ys[: self.substeps] if self.path_substeps else sol.ys
+        ys = sol.ys[: self.substeps] if every_step else sol.ys
         return jnp.split(ys, sizes, axis=1)
