@@ -8,9 +8,11 @@ only) and against central finite differences of re-solves. Both references are o
 problem, so the coarse mesh costs no accuracy in the comparison. Last, the optax design loop driven by
 `jax.grad` through the solve (`optimize_stage2_propellant`) against scenario 1's optimum.
 
-ESGRA stops at Q = |grad L|^2 <= eps_q on the free variables; 1e-12 is the tightest setting that converges
-here (1e-16 ends in `step_failed` at Q ~ 1e-14, the round-off floor of this problem), and it bounds what
-the references can confirm: the tolerances below follow from it.
+ESGRA stops at Q = |grad L|^2 <= eps_Q = 1e-10 on the free variables, which fixes the optimum only to
+~1e-5 / (reduced curvature) along directions in which the payload is nearly flat (k2, the burn time). The
+solves here are therefore polished (`ESGRA(polish=2)`: Newton steps on the KKT conditions of the active
+set, to Q ~ 1e-22), so that the re-solves of the finite differences, and the point at which the implicit
+derivative is taken, are exact optima to round-off; the tolerances below follow from that.
 """
 
 import functools
@@ -29,12 +31,12 @@ from stagejax.scenarios.vlm1_sweep import payload_gradient
 from stagejax.transcription import transcribe
 
 SEGMENTS = 4
-SOLVER = ESGRA(eps_q=1e-12)
+SOLVER = ESGRA(polish=2)
 NAMES = ("r2", "ms02", "isp2", "altitude")
 STAGE2_BURN = 4  # the phase index of the stage-2 burn
-# Re-solve steps, about 7e-4 of each value (r2 = 0.136, ms02 ~ 380 kg, 750 km) and 1.7e-4 of Isp2 ~ 290 s:
-# see test_sizing_and_burn_time_against_finite_differences for the error model and the Isp2 step.
-STEPS = np.array([1e-4, 0.25, 0.05, 500.0])
+# Re-solve steps, about 2e-4 of each value (r2 = 0.136, ms02 ~ 380 kg, 750 km) and 5e-5 of Isp2 ~ 290 s:
+# see test_sizing_and_burn_time_against_finite_differences for the error model.
+STEPS = np.array([3e-5, 0.075, 0.015, 150.0])
 
 
 def _with_theta(tp, base, theta):
@@ -163,28 +165,23 @@ def test_grad_equals_forward_mode(derivatives):
 def test_payload_gradient_matches_envelope_theorem(case, derivatives):
     tp, base, _, _ = case
     values, sol, forward, grad = derivatives
-    # At an exact KKT point the two agree exactly. At the returned point they differ by exactly
-    # -mc_ref r . dz/dtheta, r = grad f + J^T nu the stationarity residual (|r| <= sqrt(Q)): the implicit
-    # derivative is grad f . dz + df/dtheta, the envelope df/dtheta + nu . dg/dtheta, and J dz = -dg/dtheta.
+    # At an exact KKT point the two agree exactly; at a returned point they differ by -mc_ref r . dz/dtheta,
+    # r = grad f + J^T nu the stationarity residual (the implicit derivative is grad f . dz + df/dtheta, the
+    # envelope df/dtheta + nu . dg/dtheta, and J dz = -dg/dtheta). The polish leaves |r| ~ 1e-11, so the
+    # difference is round-off: measured 1e-11 to 5e-11 relative in both scenarios.
     envelope, residual = _envelope_and_residual(tp, base, sol.x, sol.multipliers)
-    implicit = np.asarray(grad[:3])
-    predicted = -find_vehicle(tp).mc_ref * (residual @ forward[3:, :3])
-    # The residual's product is itself computed to round-off of terms ~|grad f| |dz|, far below 1e-3 of it.
-    np.testing.assert_allclose(implicit - np.asarray(envelope), predicted, rtol=1e-3, atol=1e-12)
-    # And that difference is small: Q ~ 1e-14 makes it a few 1e-8 of each derivative.
-    np.testing.assert_allclose(implicit, envelope, rtol=2e-7)
+    assert float(jnp.max(jnp.abs(residual))) <= 1e-9
+    np.testing.assert_allclose(np.asarray(grad[:3]), np.asarray(envelope), rtol=1e-8)
 
 
 @pytest.mark.slow
 def test_payload_against_finite_differences(derivatives, resolves):
     _, _, forward, grad = derivatives
     fd = _central(resolves)[0]
-    # The payload is the objective: first-order insensitive to the re-solves' error in z, so their noise
-    # over 2h is ~1e-9 relative; the truncation at steps of 7e-4 relative measured ~1e-8 for r2 (it grows to
-    # 9e-6 at three times the step, the aerodynamic tables making the third derivative large). 1e-5 is the
-    # issue's target.
-    np.testing.assert_allclose(grad, fd, rtol=1e-5)
-    np.testing.assert_allclose(forward[0], fd, rtol=1e-5)
+    # The re-solves are exact optima to round-off (polished), so the central differences' error is their
+    # truncation: measured at most 2.5e-8 relative in both scenarios at these steps.
+    np.testing.assert_allclose(grad, fd, rtol=1e-6)
+    np.testing.assert_allclose(forward[0], fd, rtol=1e-6)
 
 
 @pytest.mark.slow
@@ -192,16 +189,14 @@ def test_sizing_and_burn_time_against_finite_differences(derivatives, resolves):
     _, _, forward, _ = derivatives
     fd = _central(resolves)[1:]
     # k2 and the burn time (proportional to the stage-2 propellant) move along a direction in which the
-    # payload is nearly flat, so the re-solves fix them only to ~3e-6 relative (|grad L| ~ 1e-7 over a
-    # small reduced curvature), and the central differences' relative error is truncation (~1e5 h^2 for r2)
-    # plus 3e-7 / h_rel, fitted to r2 steps 1e-3, 3e-4, 1e-4 (errors 0.10, 0.011, 0.0036): at most ~4e-3
-    # at the steps above. 1e-2 leaves a margin and still fails for a wrong sign or a missing term.
-    # With respect to Isp2 the re-solves' k2 is noisier: in scenario 1 the central difference of k2 is
-    # 0.0041101 at h = 0.05 s (the implicit derivative 0.0041105), but 0.00429, 0.00361 and 0.00349 at
-    # h = 0.2, 1 and 3 s, not converging as a truncation error would, while the payload's differences
-    # converge smoothly at every h (2.51528 -> 2.51676 from h = 0.05 to 3 s): where each re-solve stops
-    # along the flat direction, not the derivative; hence the small Isp2 step.
-    np.testing.assert_allclose(forward[1:3], fd, rtol=1e-2)
+    # payload is nearly flat: unpolished re-solves (even at Q <= 1e-12) fix them only to ~3e-6 relative, which
+    # over 2h made these differences uninformative beyond ~1e-2. Polished, the differences agree with the
+    # implicit derivatives to at most 1.2e-7 relative (the altitude; 1e-10 to 4e-8 for the others) at these
+    # steps, in both scenarios. The steps stay small because the model has breakpoints: between r2 + 3e-5
+    # and r2 + 1e-4 a collocation point crosses one (the C1 CA(Mach) interpolant, the US 1976 layers), and
+    # the k2 of the re-solve at r2 + 1e-4 leaves the tangent by 2.9e-6 against 1.5e-7 at r2 - 1e-4 (the
+    # same active set on both sides): a difference over that step is off by 3.4e-3.
+    np.testing.assert_allclose(forward[1:3], fd, rtol=1e-6)
 
 
 @pytest.mark.slow
@@ -210,8 +205,8 @@ def test_design_loop_by_grad_reaches_scenario_1():
     # jax.grad of the payload through the solve, against scenario 1, where k2 is a variable of one NLP:
     # the loop must end at scenario 1's k2 and payload, and the payload of a fixed k2 cannot exceed the
     # free-k2 optimum beyond the solver's tolerance.
-    # Scenario 1's optimum is the one the derivative tests above use (eps_q = 1e-12, tighter than the
-    # loop's own solves at vlm1_solver()'s 1e-8).
+    # Scenario 1's optimum is the one the derivative tests above use (polished, tighter than the loop's
+    # own solves at vlm1_solver()'s eps_Q = 1e-8).
     from stagejax.scenarios.vlm1_design import optimize_stage2_propellant
 
     values, _, _, _ = _derivatives_at_theta0("1")

@@ -607,3 +607,52 @@ def test_status_works_through_its_own_methods():
     # Threaded as an error: the message is the member's.
     with pytest.raises(Exception, match="gradient step failed"):
         jax.block_until_ready(Status.step_failed.error_if(jnp.zeros(()), jnp.asarray(True)))
+
+
+# Problems whose optimum the book states in closed form (hock_schittkowski.py), one of each kind: an
+# equality (HS42), bounds (HS5), inequalities with an active bound (HS76), mixed (HS14).
+_CLOSED_FORM = ("HS42", "HS5", "HS76", "HS14")
+
+
+@functools.cache
+def _polished(name, steps):
+    nlp, x0 = _nlp(problem(name))
+    return minimize(nlp, x0, dataclasses.replace(SOLVER, polish=steps), throw=False)
+
+
+@pytest.mark.parametrize("name", _CLOSED_FORM)
+def test_polish_reaches_the_closed_form_optimum_to_round_off(name):
+    p = problem(name)
+    plain, polished = _polished(name, 0), _polished(name, 3)
+    x_star = np.asarray(p.x_star)
+    # ESGRA stops at Q <= 1e-12, |grad L| <= 1e-6: x within ~1e-7 of x*; Newton's steps on the KKT
+    # conditions of the active set converge quadratically from there, to the round-off of x* (~1e-16).
+    error = np.max(np.abs(np.asarray(polished.x) - x_star) / np.maximum(1.0, np.abs(x_star)))
+    assert error <= 1e-14, (error, np.asarray(plain.x) - x_star)
+    assert np.max(np.abs(np.asarray(_kkt_residual(p, polished)))) <= 1e-13
+    assert float(polished.Q) <= 1e-26 and float(polished.violation) <= 1e-14
+    assert abs(float(polished.objective) - p.f_star) <= 1e-14 * max(1.0, abs(p.f_star))
+    # The polish comes after ESGRA: the same cycles and counters, the same status, the same active set.
+    assert int(polished.iterations) == int(plain.iterations)
+    assert int(polished.restoration_steps) == int(plain.restoration_steps)
+    assert polished.status_name == plain.status_name == "converged"
+    for field in ("lower", "upper", "ineq"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(polished.multipliers, field)) != 0,
+            np.asarray(getattr(plain.multipliers, field)) != 0,
+        )
+
+
+def test_polish_leaves_an_unconverged_solve_alone():
+    nlp, x0 = _nlp(problem("HS71"))
+    plain = minimize(nlp, x0, dataclasses.replace(SOLVER, max_cycles=2), throw=False)
+    polished = minimize(nlp, x0, dataclasses.replace(SOLVER, max_cycles=2, polish=2), throw=False)
+    assert polished.status_name == plain.status_name == "max_cycles"
+    np.testing.assert_array_equal(np.asarray(polished.x), np.asarray(plain.x))
+    assert float(polished.Q) == float(plain.Q)
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, True])
+def test_polish_option_is_checked(value):
+    with pytest.raises(ValueError, match="polish"):
+        ESGRA(polish=value)

@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
+from ._kkt import ActiveSet, Functions, bound, kkt_matrix
 from ._nlp import NLP
 from ._solution import Multipliers, Solution
 
@@ -137,7 +138,7 @@ class ImplicitAdjoint(eqx.Module):
         t_dynamic = eqx.filter(t_nlp, spec)
 
         def functions(dyn):
-            return _Functions(eqx.combine(dyn, static), me, mi, dtype)
+            return Functions(eqx.combine(dyn, static), me, mi, dtype)
 
         nu = jnp.concatenate([mult.eq, mult.ineq])
 
@@ -148,21 +149,14 @@ class ImplicitAdjoint(eqx.Module):
         fn = functions(dynamic)
         (_, _, g), (df_theta, dgrad_theta, dg_theta) = jax.jvp(residuals, (dynamic,), (t_dynamic,))
         grad_f = jax.grad(fn.objective)(x)
-        hessian = jax.jacfwd(lambda y: fn.lagrangian_gradient(y, nu))(x)
-        hessian = 0.5 * (hessian + hessian.T)
+        hessian = fn.lagrangian_hessian(x, nu)
         jac = fn.jacobian(x)
 
-        lower = _bound(nlp.lower, n, -jnp.inf, dtype)
-        upper = _bound(nlp.upper, n, jnp.inf, dtype)
-        # The active set: ESGRA zeroes the multipliers of what it does not hold. A fixed variable
-        # (lower = upper) is pinned whatever its multipliers' signs.
-        fixed = jnp.isfinite(lower) & (lower == upper)
-        pin_lo = (mult.lower != 0) | fixed
-        pin_up = (mult.upper != 0) & ~pin_lo
-        pinned = pin_lo | pin_up
-        free = ~pinned
-        active_ineq = mult.ineq != 0
-        active = jnp.concatenate([jnp.ones((me,), bool), active_ineq])
+        lower = bound(nlp.lower, n, -jnp.inf, dtype)
+        upper = bound(nlp.upper, n, jnp.inf, dtype)
+        act = ActiveSet.of(mult, lower, upper)
+        fixed, pin_lo, pin_up, free, active = act.fixed, act.pin_lo, act.pin_up, act.free, act.active
+        active_ineq = active[me:]
         d_lower = _bound_tangent(nlp.lower, t_nlp.lower if nlp.lower is not None else None, n, dtype)
         d_upper = _bound_tangent(nlp.upper, t_nlp.upper if nlp.upper is not None else None, n, dtype)
 
@@ -177,17 +171,7 @@ class ImplicitAdjoint(eqx.Module):
             | jnp.any(free & _near(-x, -upper, tol))
         )
 
-        # The symmetric KKT matrix over all variables and constraints: pinned variables and inactive
-        # inequalities get identity rows, so that its shape does not depend on the active set.
-        both = free[:, None] & free[None, :]
-        a = jac * active[:, None] * free[None, :]
-        top = jnp.concatenate([jnp.where(both, hessian, 0.0) + jnp.diag(pinned.astype(dtype)), a.T], axis=1)
-        bottom = jnp.concatenate([a, jnp.diag((~active).astype(dtype))], axis=1)
-        kkt = jnp.concatenate([top, bottom], axis=0)
-        # Symmetric equilibration: the inertia is unchanged (Sylvester) and the singularity test becomes
-        # independent of the relative scaling of the Hessian and the Jacobian rows.
-        row = jnp.max(jnp.abs(kkt), axis=1)
-        scale = jnp.where(row > 0, 1.0 / jnp.sqrt(jnp.where(row > 0, row, 1.0)), 1.0)
+        kkt, scale = kkt_matrix(hessian, jac, act)
         w, v = jnp.linalg.eigh(scale[:, None] * kkt * scale[None, :])
         finite = jnp.all(jnp.isfinite(w)) & jnp.all(jnp.isfinite(v))
         size = jnp.abs(w)
@@ -225,45 +209,6 @@ class ImplicitAdjoint(eqx.Module):
             (dx, t_objective, t_mult),
             is_leaf=lambda leaf: leaf is None,
         )
-
-
-class _Functions:
-    """The NLP's functions with absent constraints as empty arrays, in the solve's dtype."""
-
-    def __init__(self, nlp: NLP, me: int, mi: int, dtype):
-        self.nlp, self.me, self.mi, self.dtype = nlp, me, mi, dtype
-
-    def objective(self, x):
-        return jnp.asarray(self.nlp.objective(x), self.dtype)
-
-    def constraints(self, x):
-        c = jnp.asarray(self.nlp.eq(x), self.dtype) if self.me else jnp.zeros((0,), self.dtype)
-        d = jnp.asarray(self.nlp.ineq(x), self.dtype) if self.mi else jnp.zeros((0,), self.dtype)
-        return jnp.concatenate([c, d])
-
-    def lagrangian_gradient(self, x, nu):
-        """grad f + J^T nu, by one reverse pass over the constraints."""
-        _, pullback = jax.vjp(self.constraints, x)
-        (jt_nu,) = pullback(nu)
-        return jax.grad(self.objective)(x) + jt_nu
-
-    def jacobian(self, x):
-        """The constraints' Jacobian, from the NLP's own Jacobians where it supplies them (as ESGRA)."""
-        n = x.shape[0]
-        parts = []
-        nlp = self.nlp
-        for count, func, jac in ((self.me, nlp.eq, nlp.eq_jac), (self.mi, nlp.ineq, nlp.ineq_jac)):
-            if count == 0:
-                parts.append(jnp.zeros((0, n), self.dtype))
-            elif jac is not None:
-                parts.append(jnp.asarray(jac(x), self.dtype))
-            else:
-                parts.append(jax.jacfwd(lambda y, func=func: jnp.asarray(func(y), self.dtype))(x))
-        return jnp.concatenate(parts, axis=0)
-
-
-def _bound(bound, n, fill, dtype):
-    return jnp.full((n,), fill, dtype) if bound is None else jnp.asarray(bound, dtype)
 
 
 def _bound_tangent(bound, tangent, n, dtype):

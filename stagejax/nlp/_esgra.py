@@ -107,6 +107,12 @@ class ESGRA(eqx.Module):
         fallback: what a cycle does when no trial step along its direction was accepted:
             `GradientFallback()` (default) retries it once along the projected gradient; None stops the
             solve at once.
+        polish: after a converged solve, up to this many Newton steps on the KKT conditions of the active
+            set found, with the exact Hessian of the Lagrangian (`_polish.py`; default 0, none). ESGRA's
+            Q <= eps_Q fixes the variables only to about sqrt(eps_Q) over the reduced curvature; a Newton
+            step from there squares that error. It costs a dense Hessian and a dense KKT solve, O((n+m)^3)
+            per step, so it suits NLPs of up to a few thousand variables; x, the objective, the
+            multipliers, the violation, P and Q are then those of the polished point.
 
     Raises:
         ValueError: for a strategy of the wrong kind, or a non-positive tolerance or count.
@@ -128,6 +134,7 @@ class ESGRA(eqx.Module):
     loop: AbstractLoop = eqx.field(static=True, default=Nested())
     verbose: bool = eqx.field(static=True, default=False)
     fallback: GradientFallback | None = eqx.field(static=True, default=GradientFallback())
+    polish: int = eqx.field(static=True, default=0)
 
     def __check_init__(self):
         for name in ("eps_p", "eps_q", "ridge", "first_step_fraction", "jacobian_refresh"):
@@ -149,6 +156,8 @@ class ESGRA(eqx.Module):
         _strategy("step_rule", self.step_rule, AbstractStepRule, "QuadraticStep() or BacktrackingStep()")
         _strategy("gram", self.gram, AbstractGram, "StructuredGram() or DenseGram()")
         _strategy("loop", self.loop, AbstractLoop, "Nested() or Flat(), each with an optional batch_axis")
+        if not isinstance(self.polish, int) or isinstance(self.polish, bool) or self.polish < 0:
+            raise ValueError(f"ESGRA(polish={self.polish!r}) must be a non-negative integer (Newton steps).")
         if self.fallback is not None and not isinstance(self.fallback, GradientFallback):
             raise ValueError(f"ESGRA(fallback={self.fallback!r}): use GradientFallback() or None.")
 
