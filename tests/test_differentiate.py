@@ -10,9 +10,11 @@ problem, so the coarse mesh costs no accuracy in the comparison. Last, the optax
 
 ESGRA stops at Q = |grad L|^2 <= eps_Q = 1e-10 on the free variables, which fixes the optimum only to
 ~1e-5 / (reduced curvature) along directions in which the payload is nearly flat (k2, the burn time). The
-solves here are therefore polished (`ESGRA(polish=2)`: Newton steps on the KKT conditions of the active
-set, to Q ~ 1e-22), so that the re-solves of the finite differences, and the point at which the implicit
-derivative is taken, are exact optima to round-off; the tolerances below follow from that.
+solutions here are therefore polished (`stagejax.nlp.polish`: Newton steps on the KKT conditions of the
+active set, to Q ~ 1e-22), so that the re-solves of the finite differences, and the point at which the
+implicit derivative is taken, are exact optima to round-off; the tolerances below follow from that. (The
+polish runs as a program of its own rather than as `ESGRA(polish=2)` inside the derivative program, which
+would hold a second Hessian of the Lagrangian and compile twice as long.)
 """
 
 import functools
@@ -24,14 +26,14 @@ import numpy as np
 import pytest
 
 from stagejax._differentiate import solve_transcribed
-from stagejax.nlp import ESGRA
+from stagejax.nlp import ESGRA, polish
 from stagejax.scenarios._vehicle_values import VehicleValues, find_vehicle, set_vehicle_values
 from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
 from stagejax.scenarios.vlm1_sweep import payload_gradient
 from stagejax.transcription import transcribe
 
 SEGMENTS = 4
-SOLVER = ESGRA(polish=2)
+SOLVER = ESGRA()
 NAMES = ("r2", "ms02", "isp2", "altitude")
 STAGE2_BURN = 4  # the phase index of the stage-2 burn
 # Re-solve steps, about 2e-4 of each value (r2 = 0.136, ms02 ~ 380 kg, 750 km) and 5e-5 of Isp2 ~ 290 s:
@@ -64,14 +66,26 @@ def _theta0(tp, base):
     return jnp.stack([base.r[1], base.ms0[1], base.isp[1], altitudes[0]])
 
 
+def _head(problem, trajectory):
+    """(payload [kg], k2, stage-2 burn time [s]) of a trajectory."""
+    p = trajectory.p
+    payload = find_vehicle(problem).payload_mass(p["kc"])
+    return jnp.stack([payload, p["k2"], trajectory.durations[STAGE2_BURN]])
+
+
 def _outputs(tp, base, theta, z0):
     """(payload [kg], k2, stage-2 burn time [s], z) of the optimum at theta, and the NLP solution."""
     problem = _with_theta(tp, base, theta)
     opt = solve_transcribed(problem, z0, SOLVER)
-    p = opt.trajectory.p
-    payload = find_vehicle(problem).payload_mass(p["kc"])
-    head = jnp.stack([payload, p["k2"], opt.trajectory.durations[STAGE2_BURN]])
-    return jnp.concatenate([head, opt.z]), opt.result
+    return jnp.concatenate([_head(problem, opt.trajectory), opt.z]), opt.result
+
+
+@eqx.filter_jit
+def _polished(tp, base, theta, sol):
+    """The solution at theta polished (`stagejax.nlp.polish`), and its (payload, k2, burn time)."""
+    problem = _with_theta(tp, base, theta)
+    sol = polish(problem.nlp, sol, steps=2)
+    return _head(problem, problem.unpack(sol.x)), sol
 
 
 @eqx.filter_jit
@@ -105,11 +119,20 @@ def _case(scenario):
 
 @functools.cache
 def _derivatives_at_theta0(scenario):
-    # Kept per scenario: the design-loop test takes scenario 1's optimum from here too.
+    # Kept per scenario: the design-loop test takes scenario 1's optimum from here too. The optimum is
+    # solved, polished, and the derivatives taken by a solve started at the polished point, which ESGRA
+    # returns as it is (its P and Q are already below the tolerances), so they are those of the exact optimum.
     tp, base, theta, z0 = _case(scenario)
-    values, sol, forward, grad = _derivatives(tp, base, theta, z0)
+    _, sol, _, _ = _derivatives(tp, base, theta, z0)
     assert bool(sol.success)
-    return values, sol, forward, grad
+    _, exact = _polished(tp, base, theta, sol)
+    assert float(exact.Q) <= 1e-20, float(exact.Q)
+    values, sol, forward, grad = _derivatives(tp, base, theta, exact.x)
+    assert bool(sol.success) and int(sol.iterations) == 0
+    np.testing.assert_allclose(np.asarray(sol.x), np.asarray(exact.x), rtol=0, atol=1e-12)
+    # The polished solution stands for the optimum: the same x, and its multipliers are the exact ones
+    # (ESGRA's least-squares estimate at that point leaves |grad L| ~ 1e-7 on the free variables).
+    return values, exact, forward, grad
 
 
 @pytest.fixture(scope="module", params=["1", "2"])
@@ -129,18 +152,21 @@ def derivatives(scenario):
 
 @pytest.fixture(scope="module")
 def resolves(case, derivatives):
-    """Per parameter, the outputs at theta + h e_i and theta - h e_i, warm-started at the optimum. They are
-    solved by the program of `derivatives`, whose primal part is the same solve (its derivatives are not
-    used)."""
+    """Per parameter, the outputs at theta + h e_i and theta - h e_i, warm-started at the optimum and
+    polished. They are solved by the program of `derivatives`, whose primal part is the same solve (its
+    derivatives are not used)."""
     tp, base, theta, _ = case
     _, sol, _, _ = derivatives
     out = []
     for i, h in enumerate(STEPS):
         pair = []
         for sign in (1.0, -1.0):
-            values, solution, _, _ = _derivatives(tp, base, theta.at[i].add(sign * h), sol.x)
+            shifted = theta.at[i].add(sign * h)
+            _, solution, _, _ = _derivatives(tp, base, shifted, sol.x)
             assert bool(solution.success), (NAMES[i], sign)
-            pair.append(np.asarray(values[:3]))
+            values, exact = _polished(tp, base, shifted, solution)
+            assert float(exact.Q) <= 1e-20, (NAMES[i], sign, float(exact.Q))
+            pair.append(np.asarray(values))
         out.append(pair)
     return out
 

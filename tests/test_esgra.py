@@ -26,6 +26,7 @@ from stagejax.nlp import (
     StructuredGram,
     compiler_options,
     minimize,
+    polish,
 )
 
 # Q = |grad L|^2 <= 1e-12 leaves |grad L| <= 1e-6, so f is within ~1e-12 of a nondegenerate optimum: far
@@ -652,7 +653,21 @@ def test_polish_leaves_an_unconverged_solve_alone():
     assert float(polished.Q) == float(plain.Q)
 
 
+def test_polish_of_a_returned_solution_equals_the_option():
+    # The same Newton steps, run after the solve (one program each) instead of inside it.
+    p = problem("HS76")
+    nlp, _ = _nlp(p)
+    after = polish(nlp, _polished("HS76", 0), steps=3)
+    inside = _polished("HS76", 3)
+    np.testing.assert_allclose(np.asarray(after.x), np.asarray(inside.x), rtol=0, atol=1e-15)
+    mu_after, mu_inside = np.asarray(after.multipliers.ineq), np.asarray(inside.multipliers.ineq)
+    np.testing.assert_allclose(mu_after, mu_inside, rtol=0, atol=1e-14)
+    assert int(after.iterations) == int(inside.iterations)
+
+
 @pytest.mark.parametrize("value", [-1, 1.5, True])
 def test_polish_option_is_checked(value):
     with pytest.raises(ValueError, match="polish"):
         ESGRA(polish=value)
+    with pytest.raises(ValueError, match="polish"):
+        polish(_nlp(problem("HS76"))[0], _polished("HS76", 0), steps=value)

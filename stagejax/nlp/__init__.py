@@ -17,6 +17,7 @@ from ._loop import Flat as Flat
 from ._loop import Nested as Nested
 from ._minimize import minimize as minimize
 from ._nlp import NLP as NLP
+from ._polish import polish as polish
 from ._solution import History as History
 from ._solution import Multipliers as Multipliers
 from ._solution import Solution as Solution

@@ -15,7 +15,7 @@ from ._compile import compiler_options
 from ._esgra import ESGRA
 from ._jacobian import free_row_norms
 from ._nlp import NLP
-from ._polish import polish
+from ._polish import newton_polish
 from ._solution import Multipliers, Solution
 
 __all__ = ["minimize"]
@@ -117,7 +117,7 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     state = solver.loop.run(solver, fn, lb, ub, state)
     sol = solver.postprocess(fn, lb, ub, state)
     if solver.polish:
-        sol = polish(nlp, sol, lower, upper, me, mi, solver.polish)
+        sol = newton_polish(nlp, sol, lower, upper, me, mi, solver.polish)
     return sol if scaling is None else _in_original_units(sol, scaling, original, me)
 
 

@@ -10,6 +10,9 @@ A step is kept only when it lowers the KKT residual max(|grad_F L|, |g_A|) and k
 valid: the free variables inside their bounds, the inactive inequalities satisfied, the active
 inequalities' and the held bounds' multipliers positive. Otherwise the point stays where it is, and the
 polish stops. A solve that did not converge is not polished.
+
+`ESGRA(polish=k)` runs the steps inside the solve; `polish(nlp, sol)` runs them on a solution already
+returned, as a program of its own.
 """
 
 import equinox as eqx
@@ -23,7 +26,9 @@ from ._nlp import NLP
 from ._solution import Multipliers, Solution
 
 
-def polish(nlp: NLP, sol: Solution, lower: Array, upper: Array, me: int, mi: int, steps: int) -> Solution:
+def newton_polish(
+    nlp: NLP, sol: Solution, lower: Array, upper: Array, me: int, mi: int, steps: int
+) -> Solution:
     """Up to `steps` Newton steps on the KKT conditions of `sol`'s active set.
 
     Arguments:
@@ -100,3 +105,33 @@ def polish(nlp: NLP, sol: Solution, lower: Array, upper: Array, me: int, mi: int
     # No step kept (not converged, or the first step rejected): the solution as ESGRA returned it.
     chosen = jax.tree.map(lambda a, b: jnp.where(moved, a, b).astype(b.dtype), polished, fields(sol))
     return eqx.tree_at(fields, sol, chosen)
+
+
+def polish(nlp: NLP, sol: Solution, steps: int = 2) -> Solution:
+    """Newton steps on the KKT conditions of the active set of a solution `minimize` returned.
+
+    The same steps as `ESGRA(polish=steps)`, applied afterwards: useful where the solve's program is
+    shared by work that needs no polish, or to refine a stored solution. Traceable (jit, vmap); it is not
+    differentiable itself (differentiate the solve).
+
+    Arguments:
+        nlp: the problem `sol` solves, as given to `minimize` (a problem with `NLP.scale` is polished in
+            its own units).
+        sol: the `Solution`.
+        steps: the most Newton steps.
+
+    Returns:
+        The solution with x, objective, multipliers, violation, P and Q of the polished point (of `sol`
+        where no step was kept, or where `sol` did not converge).
+
+    Raises:
+        ValueError: for a negative or non-integer number of steps.
+    """
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+        raise ValueError(f"polish(steps={steps!r}) must be a non-negative integer (Newton steps).")
+    x = jnp.asarray(sol.x)
+    n, dtype = x.shape[0], x.dtype
+    lower = jnp.full((n,), -jnp.inf, dtype) if nlp.lower is None else jnp.asarray(nlp.lower, dtype)
+    upper = jnp.full((n,), jnp.inf, dtype) if nlp.upper is None else jnp.asarray(nlp.upper, dtype)
+    me, mi = sol.multipliers.eq.shape[-1], sol.multipliers.ineq.shape[-1]
+    return newton_polish(nlp, sol, lower, upper, me, mi, steps)
