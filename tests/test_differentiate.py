@@ -226,6 +226,19 @@ def test_sizing_and_burn_time_against_finite_differences(derivatives, resolves):
 
 
 @pytest.mark.slow
+def test_warm_start_at_a_neighbouring_optimum_converges(case, derivatives):
+    # Started at the exact optimum of a nearby problem (the target altitude 15 m and 45 m away), a solve
+    # begins with Q just above eps_Q (3.9e-10 and 3.5e-9 in scenario 2). Its first trial step, sized to
+    # lower f by 1 % of |f| along a slope of ~Q, was orders of magnitude too long, and those solves
+    # stopped in cycle 0 with step_failed; the first step is now at most the unit-curvature step.
+    tp, base, theta, _ = case
+    _, exact, _, _ = derivatives
+    for dh in (15.0, 45.0, -15.0, -45.0):
+        _, sol, _, _ = _derivatives(tp, base, theta.at[3].add(dh), exact.x)
+        assert bool(sol.success), (dh, sol.summary)
+
+
+@pytest.mark.slow
 def test_design_loop_by_grad_reaches_scenario_1():
     # An optax loop over the nominal vehicle's stage-2 propellant factor k2 (fixed in each solve), driven by
     # jax.grad of the payload through the solve, against scenario 1, where k2 is a variable of one NLP:

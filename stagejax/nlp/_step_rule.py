@@ -24,7 +24,8 @@ __all__ = ["AbstractStepRule", "BacktrackingStep", "QuadraticStep", "first_trial
 def first_trial(opts: ESGRA, s: State, lb, ub):
     """First trial step size of the cycle from s, the largest step the bounds allow and the move it defines.
 
-    The first cycle takes the step whose first-order decrease of f is `first_step_fraction` |f|, later
+    The first cycle takes the step whose first-order decrease of f is `first_step_fraction` |f|, but at
+    most 1 (the step of a unit-curvature model), later
     cycles twice the last accepted step, a quasi-Newton scaled direction alpha = 1 and the retry of a
     failed cycle its direction's `fallback_step`; the first restoration is a cycle with a zero step.
     """
@@ -43,7 +44,10 @@ def first_trial(opts: ESGRA, s: State, lb, ub):
     # |f| sets the scale of the first step; at f = 0 (or within round-off of it) there is none, and the
     # problem's own unit (ESGRA expects magnitudes of order 1) stands in for it.
     f_scale = jnp.where(jnp.abs(s.f) > jnp.finfo(s.z.dtype).eps, jnp.abs(s.f), 1.0)
-    first = opts.first_step_fraction * f_scale / decrease_rate
+    # At most 1: the step of a unit-curvature model of F, the curvature a problem scaled to order one
+    # has. Near an optimum (a warm start) the |f| rule asks for a step of 1 % of |f| from a slope of ~Q,
+    # orders of magnitude too long, and the cycle's halvings do not bring it back (docs/solver.md).
+    first = jnp.minimum(opts.first_step_fraction * f_scale / decrease_rate, 1.0)
     alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
     alpha = jnp.where(gp.newton, 1.0, alpha)
     alpha = jnp.where(gp.fallback, jnp.where(gp.fallback_step > 0, gp.fallback_step, first), alpha)
