@@ -230,7 +230,7 @@ def test_warm_start_at_a_neighbouring_optimum_converges(case, derivatives):
     # Started at the exact optimum of a nearby problem (the target altitude 15 m and 45 m away), a solve
     # begins with Q just above eps_Q (3.9e-10 and 3.5e-9 in scenario 2). Its first trial step, sized to
     # lower f by 1 % of |f| along a slope of ~Q, was orders of magnitude too long, and those solves
-    # stopped in cycle 0 with step_failed; the first step is now at most the unit-curvature step.
+    # stopped in cycle 0 with step_failed; the first step is now capped (`FIRST_STEP_CAP`).
     tp, base, theta, _ = case
     _, exact, _, _ = derivatives
     for dh in (15.0, 45.0, -15.0, -45.0):

@@ -91,9 +91,9 @@ class ESGRA(eqx.Module):
         ridge: ridge added to the unit-diagonal (Jacobi-scaled) matrix A_F A_F^T before its Cholesky
             factorisation; it regularises rank deficiency (rows whose free variables are all held).
         first_step_fraction: the first trial step is the one whose first-order decrease of f is this
-            fraction of |f| (of 1 where f is zero to round-off), but at most 1, the step of a
-            unit-curvature model (which a warm start near an optimum needs); later trial steps are twice
-            the last accepted step.
+            fraction of |f| (of 1 where f is zero to round-off), but at most 100 times the step of a
+            unit-curvature model (`_step_rule.FIRST_STEP_CAP`; a warm start near an optimum needs the
+            cap); later trial steps are twice the last accepted step.
         jacobian_refresh: within a restoration the Jacobian (and its factorisation) is frozen and
             re-evaluated only when a step leaves P above this fraction of its previous value (0.25: P fell by
             less than 4x), or when the free set changes.

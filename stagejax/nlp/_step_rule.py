@@ -18,14 +18,20 @@ from ._state import GradientPhase, State
 if TYPE_CHECKING:
     from ._esgra import ESGRA
 
-__all__ = ["AbstractStepRule", "BacktrackingStep", "QuadraticStep", "first_trial"]
+__all__ = ["FIRST_STEP_CAP", "AbstractStepRule", "BacktrackingStep", "QuadraticStep", "first_trial"]
+
+# The largest first trial step, in units of the step of a unit-curvature model of F (alpha = 1, the
+# curvature of a problem scaled to order one): from 100, the default max_restorations = 10 halvings reach
+# alpha ~ 0.1, below that step. A cap of 1 binds on ordinary starts too (Goddard's rocket: 180 cycles
+# instead of 107); 100 binds only near an optimum.
+FIRST_STEP_CAP = 100.0
 
 
 def first_trial(opts: ESGRA, s: State, lb, ub):
     """First trial step size of the cycle from s, the largest step the bounds allow and the move it defines.
 
     The first cycle takes the step whose first-order decrease of f is `first_step_fraction` |f|, but at
-    most 1 (the step of a unit-curvature model), later
+    most `FIRST_STEP_CAP`, later
     cycles twice the last accepted step, a quasi-Newton scaled direction alpha = 1 and the retry of a
     failed cycle its direction's `fallback_step`; the first restoration is a cycle with a zero step.
     """
@@ -44,10 +50,9 @@ def first_trial(opts: ESGRA, s: State, lb, ub):
     # |f| sets the scale of the first step; at f = 0 (or within round-off of it) there is none, and the
     # problem's own unit (ESGRA expects magnitudes of order 1) stands in for it.
     f_scale = jnp.where(jnp.abs(s.f) > jnp.finfo(s.z.dtype).eps, jnp.abs(s.f), 1.0)
-    # At most 1: the step of a unit-curvature model of F, the curvature a problem scaled to order one
-    # has. Near an optimum (a warm start) the |f| rule asks for a step of 1 % of |f| from a slope of ~Q,
-    # orders of magnitude too long, and the cycle's halvings do not bring it back (docs/solver.md).
-    first = jnp.minimum(opts.first_step_fraction * f_scale / decrease_rate, 1.0)
+    # At most FIRST_STEP_CAP: near an optimum (a warm start) the |f| rule divides 1 % of |f| by a slope of
+    # ~Q and asks for a step that grows without bound as Q -> 0 (docs/solver.md).
+    first = jnp.minimum(opts.first_step_fraction * f_scale / decrease_rate, FIRST_STEP_CAP)
     alpha = jnp.where(s.cycle == 0, first, 2.0 * s.alpha)
     alpha = jnp.where(gp.newton, 1.0, alpha)
     alpha = jnp.where(gp.fallback, jnp.where(gp.fallback_step > 0, gp.fallback_step, first), alpha)
