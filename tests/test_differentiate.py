@@ -74,10 +74,10 @@ def _head(problem, trajectory):
 
 
 def _outputs(tp, base, theta, z0):
-    """(payload [kg], k2, stage-2 burn time [s], z) of the optimum at theta, and the NLP solution."""
+    """(payload [kg], k2, stage-2 burn time [s]) of the optimum at theta, and the NLP solution."""
     problem = _with_theta(tp, base, theta)
     opt = solve_transcribed(problem, z0, SOLVER)
-    return jnp.concatenate([_head(problem, opt.trajectory), opt.z]), opt.result
+    return _head(problem, opt.trajectory), opt.result
 
 
 @eqx.filter_jit

@@ -33,6 +33,7 @@ from ._direction import LBFGS, AbstractDirection
 from ._gram_solver import AbstractGram, StructuredGram, factorize
 from ._jacobian import zero_jacobian, zeros_like
 from ._loop import AbstractLoop, Nested
+from ._polish import check_steps
 from ._restoration import restore
 from ._solution import History, Multipliers, Solution, Status
 from ._state import GradientPhase, State
@@ -157,8 +158,7 @@ class ESGRA(eqx.Module):
         _strategy("step_rule", self.step_rule, AbstractStepRule, "QuadraticStep() or BacktrackingStep()")
         _strategy("gram", self.gram, AbstractGram, "StructuredGram() or DenseGram()")
         _strategy("loop", self.loop, AbstractLoop, "Nested() or Flat(), each with an optional batch_axis")
-        if not isinstance(self.polish, int) or isinstance(self.polish, bool) or self.polish < 0:
-            raise ValueError(f"ESGRA(polish={self.polish!r}) must be a non-negative integer (Newton steps).")
+        check_steps(self.polish, "ESGRA(polish=...)")
         if self.fallback is not None and not isinstance(self.fallback, GradientFallback):
             raise ValueError(f"ESGRA(fallback={self.fallback!r}): use GradientFallback() or None.")
 

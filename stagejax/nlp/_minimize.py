@@ -14,6 +14,7 @@ from ._augmented import Augmented
 from ._compile import compiler_options
 from ._esgra import ESGRA
 from ._jacobian import free_row_norms
+from ._kkt import bound
 from ._nlp import NLP
 from ._polish import newton_polish
 from ._solution import Multipliers, Solution
@@ -102,8 +103,7 @@ def _in_original_units(sol: Solution, sc: _Scaling, nlp: NLP, me: int) -> Soluti
 
 def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     dtype = x0.dtype
-    lower = jnp.full((n,), -jnp.inf, dtype) if nlp.lower is None else jnp.asarray(nlp.lower, dtype)
-    upper = jnp.full((n,), jnp.inf, dtype) if nlp.upper is None else jnp.asarray(nlp.upper, dtype)
+    lower, upper = bound(nlp.lower, n, -jnp.inf, dtype), bound(nlp.upper, n, jnp.inf, dtype)
     scaling, original = None, nlp
     if nlp.scale is not None:
         var = jnp.broadcast_to(jnp.asarray(nlp.scale, dtype), (n,))

@@ -21,9 +21,15 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array
 
-from ._kkt import ActiveSet, Functions, kkt_matrix
+from ._kkt import ActiveSet, Functions, bound, kkt_matrix
 from ._nlp import NLP
 from ._solution import Multipliers, Solution
+
+
+def check_steps(steps, where: str) -> None:
+    """Refuse a number of Newton steps that is not a non-negative integer (`where` names the argument)."""
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+        raise ValueError(f"{where}: {steps!r} is not a non-negative integer (a number of Newton steps).")
 
 
 def newton_polish(
@@ -127,11 +133,9 @@ def polish(nlp: NLP, sol: Solution, steps: int = 2) -> Solution:
     Raises:
         ValueError: for a negative or non-integer number of steps.
     """
-    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
-        raise ValueError(f"polish(steps={steps!r}) must be a non-negative integer (Newton steps).")
+    check_steps(steps, "polish(steps=...)")
     x = jnp.asarray(sol.x)
     n, dtype = x.shape[0], x.dtype
-    lower = jnp.full((n,), -jnp.inf, dtype) if nlp.lower is None else jnp.asarray(nlp.lower, dtype)
-    upper = jnp.full((n,), jnp.inf, dtype) if nlp.upper is None else jnp.asarray(nlp.upper, dtype)
+    lower, upper = bound(nlp.lower, n, -jnp.inf, dtype), bound(nlp.upper, n, jnp.inf, dtype)
     me, mi = sol.multipliers.eq.shape[-1], sol.multipliers.ineq.shape[-1]
     return newton_polish(nlp, sol, lower, upper, me, mi, steps)

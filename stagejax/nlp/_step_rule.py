@@ -31,9 +31,9 @@ def first_trial(opts: ESGRA, s: State, lb, ub):
     """First trial step size of the cycle from s, the largest step the bounds allow and the move it defines.
 
     The first cycle takes the step whose first-order decrease of f is `first_step_fraction` |f|, but at
-    most `FIRST_STEP_CAP`, later
-    cycles twice the last accepted step, a quasi-Newton scaled direction alpha = 1 and the retry of a
-    failed cycle its direction's `fallback_step`; the first restoration is a cycle with a zero step.
+    most `FIRST_STEP_CAP`; later cycles twice the last accepted step, a quasi-Newton scaled direction
+    alpha = 1 and the retry of a failed cycle its direction's `fallback_step`; the first restoration is a
+    cycle with a zero step.
     """
     gp = s.gradient
     # A free variable within the at-bound tolerance of the bound it moves toward (a slack the restoration

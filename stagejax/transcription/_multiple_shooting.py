@@ -59,14 +59,15 @@ class MultipleShooting(AbstractTranscription):
                 tuple((j,) for j in range(K)),
                 tuple(min(j, segments - 1) for j in range(K)),
             )
+        # Point q reads the state at node q // S (its own node, or its segment's start) and the controls
+        # from that node's time on.
         S = self.substeps
         K = segments * S + 1
-        segment = tuple(min(q // S, segments - 1) for q in range(K))
         return PathPoints(
             tuple(q / (segments * S) for q in range(K)),
-            tuple((q // S,) if q % S == 0 else (segment[q],) for q in range(K)),
-            segment,
-            tuple(q / (segments * S) if q % S == 0 else segment[q] / segments for q in range(K)),
+            tuple((q // S,) for q in range(K)),
+            tuple(min(q // S, segments - 1) for q in range(K)),
+            tuple((q // S) / segments for q in range(K)),
         )
 
     def path_states(self, problem, groups, d):
