@@ -5,10 +5,11 @@ control-law parameter, every free static parameter (k1, k2, kc) and every free p
 guess is multiplied by its own random factor, uniform in [0.9, 1.1] (fixed seeds: case i uses
 numpy.random.default_rng(seed + i), the same factors for every scenario and transcription that have the
 same unknowns). Durations and parameters stay within their bounds (clipped). The perturbed guess is then
-built as the default one is (`TranscribedProblem.guess`: fixed-point passes that make the controls
-continuous, then a forward simulation) and solved with `vlm1_solver()` by the one compiled solve of
-each case. Reported per case: how many converged, the payload of each (and its spread about the
-unperturbed optimum) and the cycles; every run that does not converge is listed with its status summary.
+built as the default one is (`TranscribedProblem.perturbed_guess`, then as `TranscribedProblem.guess`:
+fixed-point passes that make the controls continuous, then a forward simulation) and solved with
+`vlm1_solver()` by the one compiled solve of each case. Reported per case: how many converged, the
+payload of each (and its spread about the unperturbed optimum) and the cycles; every run that does not
+converge is listed with its status summary.
 
 Run:  python benchmarks/robustness.py --n 20 --segments 20 [--scenarios 1 2]
       [--transcriptions collocation shooting] [--seed 0] [--json out.json]
@@ -21,40 +22,6 @@ import json
 import time
 
 import numpy as np
-
-
-def perturbed_guess(tp, rng, spread: float = 0.1, passes: int = 6):
-    """A forward-simulated guess from the default guess's values, each scaled by a factor in
-    [1 - spread, 1 + spread].
-
-    Arguments:
-        tp: the TranscribedProblem.
-        rng: a numpy Generator.
-        spread: half-width of the factors' interval.
-        passes: fixed-point passes for control continuity (as `TranscribedProblem.guess`).
-
-    Returns:
-        The decision vector of the perturbed guess.
-    """
-    from stagejax.problem._simulate import guess_parameters
-
-    prob, lay = tp.problem, tp.layout
-
-    def factor(shape=()):
-        return rng.uniform(1.0 - spread, 1.0 + spread, size=shape)
-
-    nodes = [s + 1 for s in lay.segments]
-    durations, law_params, p = guess_parameters(prob, nodes)
-    durations = np.array(durations, dtype=float)
-    for i in lay.free_durations:
-        lo, hi = prob.phases[i].duration_bounds
-        durations[i] = np.clip(durations[i] * factor(), lo, hi)
-    p = dict(p)
-    for par in prob.parameters:
-        if par.free:
-            p[par.name] = np.clip(float(p[par.name]) * factor(), par.lower, par.upper)
-    law_params = [[np.asarray(a, dtype=float) * factor(np.shape(a)) for a in per] for per in law_params]
-    return np.asarray(tp.guess(passes, start=(durations, law_params, p)))
 
 
 def study(scenario: str, transcription: str, n: int, segments: int, seed: int) -> dict:
@@ -92,8 +59,7 @@ def study(scenario: str, transcription: str, n: int, segments: int, seed: int) -
         flush=True,
     )
     for i in range(n):
-        rng = np.random.default_rng(seed + i)
-        z0 = perturbed_guess(tp, rng)
+        z0 = tp.perturbed_guess(seed + i)
         sol = sj.solve(problem, transcription_, solver, guess=z0)
         run = {
             "seed": seed + i,

@@ -44,6 +44,7 @@ from .nlp import QuadraticStep as QuadraticStep  # noqa: E402
 from .nlp import Solution as Solution  # noqa: E402
 from .nlp import Status as Status  # noqa: E402
 from .nlp import StructuredGram as StructuredGram  # noqa: E402
+from .nlp import TargetContinuation as TargetContinuation  # noqa: E402
 from .nlp import minimize as minimize  # noqa: E402
 from .problem import Boundary as Boundary  # noqa: E402
 from .problem import Constant as Constant  # noqa: E402

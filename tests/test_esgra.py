@@ -24,6 +24,7 @@ from stagejax.nlp import (
     QuadraticStep,
     Status,
     StructuredGram,
+    TargetContinuation,
     compiler_options,
     minimize,
     polish,
@@ -200,8 +201,37 @@ def test_infeasible_problem_reports_restoration_failure(case):
     assert sol.message.startswith("restoration failed: the constraints could not be satisfied")
     assert sol.status_name == "restoration_failed"
     assert np.all(np.isfinite(np.asarray(sol.x)))
+    # The continuation ran after the failed first restoration and gave up before the targets; the
+    # status is the direct solve's.
+    assert int(sol.stages) > 0 and float(sol.reached) < 1.0
+    assert "continuation stages" in str(sol.summary)
     with pytest.raises(Exception, match="restoration failed: the constraints could not be satisfied"):
         jax.block_until_ready(minimize(nlp, x0, SOLVER, throw=True))
+
+
+@pytest.mark.parametrize("name", ["HS6", "HS43", "HS71"])
+def test_continuation_leaves_a_solve_that_restores_unchanged(name):
+    # The continuation only runs after a failed first restoration: elsewhere the iterates (counted by
+    # cycles, restoration iterations and Jacobian evaluations) are those of the solve without it.
+    sol = _solved(name)
+    nlp, x0 = shared_nlp(problem(name))
+    plain = minimize(nlp, x0, dataclasses.replace(SOLVER, continuation=None), throw=False)
+    assert int(sol.stages) == 0 and float(sol.reached) == 1.0
+    for field in ("iterations", "restoration_steps", "jacobian_evaluations", "fallbacks"):
+        assert int(getattr(sol, field)) == int(getattr(plain, field)), field
+    assert sol.status == plain.status
+    np.testing.assert_allclose(np.asarray(sol.x), np.asarray(plain.x), rtol=1e-12, atol=1e-14)
+
+
+def test_bad_continuation_options_are_refused():
+    with pytest.raises(ValueError, match="0 < smallest <= first <= 1"):
+        TargetContinuation(first=0.0)
+    with pytest.raises(ValueError, match="0 < smallest <= first <= 1"):
+        TargetContinuation(first=0.1, smallest=0.2)
+    with pytest.raises(ValueError, match="max_stages"):
+        TargetContinuation(max_stages=0)
+    with pytest.raises(ValueError, match="continuation"):
+        ESGRA(continuation=True)
 
 
 def test_nonfinite_objective_is_a_failure_not_an_answer():

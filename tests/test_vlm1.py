@@ -1,4 +1,5 @@
-"""VLM-1 end to end on a small mesh: every case solves, the burnout inequalities are active, and an orbit
+"""VLM-1 end to end on a small mesh: every case solves, the burnout inequalities are active, a perturbed
+guess converges by continuation to the same optimum, and an orbit
 beyond the vehicle's energy ends with a restoration failure instead of a number.
 
 Five segments per phase keep the compile and solve short (the CLI tests compile the same scenario-1
@@ -41,6 +42,29 @@ def test_case_converges_with_active_burnout_inequalities(case):
         assert 12040.0 * (float(p["k1"]) + float(p["k2"])) == pytest.approx(24080.0, abs=1e-6)
     if scenario == "nominal":
         assert "k2" not in tp.layout.free_parameters
+
+
+# A perturbed guess of each case (TranscribedProblem.perturbed_guess, +-10 % on every guessed value) whose
+# first restoration fails on this mesh, and from which the continuation reaches the case's own optimum.
+PERTURBED_SEED = {"nominal": 1, "1": 1, "2": 1}
+
+
+@pytest.mark.slow
+def test_perturbed_guess_converges_by_continuation(case):
+    scenario, ref = case
+    tp = ref.transcribed
+    sol = solve_vlm1(scenario, "collocation", SEGMENTS, guess=tp.perturbed_guess(PERTURBED_SEED[scenario]))
+    assert sol.success, sol.status
+    # Stages > 0 only when the first restoration from the guess failed (stagejax/nlp/_continuation.py).
+    assert int(sol.result.stages) > 0
+    assert float(sol.result.reached) == 1.0
+    assert "continuation stages" in str(sol.result.summary)
+    # The same local optimum: the payload agrees to the solver's accuracy (kc in units of 100 kg). The
+    # payload is flat in the sizing factors near the optimum, so Q <= eps_Q = 1e-8 fixes them only to about
+    # sqrt(eps_Q) over a small reduced curvature (docs/solver.md, the Newton polish): 1e-4 here.
+    assert float(sol.trajectory.p["kc"]) == pytest.approx(float(ref.trajectory.p["kc"]), abs=1e-7)
+    for name in tp.layout.free_parameters:
+        assert float(sol.trajectory.p[name]) == pytest.approx(float(ref.trajectory.p[name]), abs=1e-4)
 
 
 @pytest.mark.slow

@@ -3,6 +3,7 @@
 from ._adjoint import ImplicitAdjoint as ImplicitAdjoint
 from ._compile import aot_compile as aot_compile
 from ._compile import compiler_options as compiler_options
+from ._continuation import TargetContinuation as TargetContinuation
 from ._direction import LBFGS as LBFGS
 from ._direction import AbstractDirection as AbstractDirection
 from ._direction import FletcherReeves as FletcherReeves

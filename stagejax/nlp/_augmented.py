@@ -19,14 +19,23 @@ class Augmented:
         dtype: the floating dtype of the solve.
         gram: the Gram solver (default `StructuredGram()`); one that uses a block structure the NLP
             does not supply is replaced by the dense one.
+        shift: optional (me + mi,) values subtracted from the constraint rows (c, d): the problem then asks
+            for c(x) = shift_c and d(x) <= shift_d (the continuation's moved targets, `_continuation.py`).
     """
 
-    def __init__(self, nlp: NLP, n: int, me: int, mi: int, dtype, gram: AbstractGram | None = None):
+    def __init__(
+        self, nlp: NLP, n: int, me: int, mi: int, dtype, gram: AbstractGram | None = None, shift=None
+    ):
         self.n, self.me, self.mi, self.dtype = n, me, mi, dtype
         self.nlp = nlp
         gram = StructuredGram() if gram is None else gram
         self.structure = gram.structure(nlp, me, mi)
         self.gram = gram if self.structure is not None else DenseGram()
+        self.shift = shift
+
+    def shifted(self, shift) -> "Augmented":
+        """The same problem with the constraint rows shifted by `shift` (the Jacobian is the same)."""
+        return Augmented(self.nlp, self.n, self.me, self.mi, self.dtype, self.gram, shift)
 
     def x_of(self, z):
         return z[: self.n]
@@ -37,12 +46,14 @@ class Augmented:
     def eq(self, x):
         if self.me == 0:
             return jnp.zeros((0,), self.dtype)
-        return jnp.asarray(self.nlp.eq(x), self.dtype)
+        c = jnp.asarray(self.nlp.eq(x), self.dtype)
+        return c if self.shift is None else c - self.shift[: self.me]
 
     def ineq(self, x):
         if self.mi == 0:
             return jnp.zeros((0,), self.dtype)
-        return jnp.asarray(self.nlp.ineq(x), self.dtype)
+        d = jnp.asarray(self.nlp.ineq(x), self.dtype)
+        return d if self.shift is None else d - self.shift[self.me :]
 
     def constraints(self, z):
         x = self.x_of(z)

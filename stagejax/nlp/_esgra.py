@@ -28,6 +28,7 @@ from jax import lax
 
 from ._augmented import Augmented, violation
 from ._bounds import at_bounds
+from ._continuation import TargetContinuation
 from ._cycle import attempt_end, attempt_restoration, cycle, cycle_end, first_attempt, more_attempts
 from ._direction import LBFGS, AbstractDirection
 from ._gram_solver import AbstractGram, StructuredGram, factorize
@@ -115,6 +116,11 @@ class ESGRA(eqx.Module):
             step from there squares that error. It costs a dense Hessian and a dense KKT solve, O((n+m)^3)
             per step, so it suits NLPs of up to a few thousand variables; x, the objective, the
             multipliers, the violation, P and Q are then those of the polished point.
+        continuation: what the solve does when its first restoration fails: `TargetContinuation()`
+            (default) solves a sequence of problems whose constraint targets move from the guess's values
+            to the problem's, each from the end of the last (`_continuation.py`, docs/solver.md); None
+            stops with `Status.restoration_failed` at once. A solve whose first restoration succeeds is
+            the same either way.
 
     Raises:
         ValueError: for a strategy of the wrong kind, or a non-positive tolerance or count.
@@ -137,6 +143,7 @@ class ESGRA(eqx.Module):
     verbose: bool = eqx.field(static=True, default=False)
     fallback: GradientFallback | None = eqx.field(static=True, default=GradientFallback())
     polish: int = eqx.field(static=True, default=0)
+    continuation: TargetContinuation | None = eqx.field(static=True, default=TargetContinuation())
 
     def __check_init__(self):
         for name in ("eps_p", "eps_q", "ridge", "first_step_fraction", "jacobian_refresh"):
@@ -161,6 +168,8 @@ class ESGRA(eqx.Module):
         check_steps(self.polish, "ESGRA(polish=...)")
         if self.fallback is not None and not isinstance(self.fallback, GradientFallback):
             raise ValueError(f"ESGRA(fallback={self.fallback!r}): use GradientFallback() or None.")
+        if self.continuation is not None and not isinstance(self.continuation, TargetContinuation):
+            raise ValueError(f"ESGRA(continuation={self.continuation!r}): use TargetContinuation() or None.")
 
     @property
     def batch_axis(self) -> str | None:
@@ -275,13 +284,16 @@ class ESGRA(eqx.Module):
         """
         return state.done, state.status
 
-    def postprocess(self, fn: Augmented, lb, ub, state: State) -> Solution:
+    def postprocess(self, fn: Augmented, lb, ub, state: State, stages=0, reached=None) -> Solution:
         """The `Solution` of the final state: the point, its multipliers and the counters.
 
         Arguments:
             fn: the slack-augmented problem.
             lb, ub: the bounds of z.
             state: the final state.
+            stages, reached: the continuation's stages and the fraction of the way to the targets it
+                reached (`TargetContinuation.run`); without one, 0 and 1 unless the first restoration
+                failed.
 
         Returns:
             A `Solution`.
@@ -316,6 +328,8 @@ class ESGRA(eqx.Module):
             step=state.step,
             step_limit=state.step_limit,
             fallbacks=state.fallbacks,
+            stages=jnp.asarray(stages),
+            reached=jnp.where(status == Status.restoration_failed, 0.0, 1.0) if reached is None else reached,
             eps_p=self.eps_p,
             eps_q=self.eps_q,
         )

@@ -113,9 +113,12 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     fn = Augmented(nlp, n, me, mi, dtype, solver.gram)
     lb = jnp.concatenate([lower, jnp.zeros((mi,), dtype)])
     ub = jnp.concatenate([upper, jnp.full((mi,), jnp.inf, dtype)])
-    state = solver.init(fn, x0, lb, ub)
-    state = solver.loop.run(solver, fn, lb, ub, state)
-    sol = solver.postprocess(fn, lb, ub, state)
+    if solver.continuation is None:
+        state = solver.loop.run(solver, fn, lb, ub, solver.init(fn, x0, lb, ub))
+        sol = solver.postprocess(fn, lb, ub, state)
+    else:
+        state, stages, reached = solver.continuation.run(solver, fn, x0, lb, ub)
+        sol = solver.postprocess(fn, lb, ub, state, stages, reached)
     if solver.polish:
         sol = newton_polish(nlp, sol, lower, upper, me, mi, solver.polish)
     return sol if scaling is None else _in_original_units(sol, scaling, original, me)

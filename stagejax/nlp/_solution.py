@@ -120,7 +120,7 @@ class Solution(eqx.Module):
         objective: f(x).
         success: True when the solve converged.
         status: a `Status` member (an integer code array under jit/vmap).
-        iterations: number of gradient cycles performed.
+        iterations: number of gradient cycles performed (over every continuation stage).
         multipliers: `Multipliers` at x.
         violation: largest constraint violation at x.
         P: constraint error |g|^2 at x.
@@ -134,6 +134,12 @@ class Solution(eqx.Module):
             variable close to its bound caps every trial step there).
         fallbacks: number of cycles in which no step along the quasi-Newton direction was accepted and
             the cycle was retried along the projected gradient.
+        stages: number of continuation stages after a failed first restoration (0 when there was none;
+            `stagejax.nlp.TargetContinuation`). The counters above sum over them; `history` is the last
+            stage's.
+        reached: the fraction of the way to the constraint targets, from where the first restoration
+            stopped, that the solve reached feasibly: 1 for a solve that restored (directly or by
+            continuation), less when the continuation stopped on the way, 0 when none ran.
         eps_p, eps_q: the solver's tolerances on P and Q (for `summary`).
     """
 
@@ -152,6 +158,8 @@ class Solution(eqx.Module):
     step: Array
     step_limit: Array
     fallbacks: Array
+    stages: Array
+    reached: Array
     eps_p: float = eqx.field(static=True, default=float("nan"))
     eps_q: float = eqx.field(static=True, default=float("nan"))
 
@@ -161,15 +169,18 @@ class Solution(eqx.Module):
         the last step tried, the quasi-Newton fallbacks); an array of them for a batch; only outside jit."""
         codes = _codes(self.status)
         fields = (self.P, self.Q, self.iterations, self.step, self.step_limit, self.fallbacks)
-        numbers = [np.asarray(a) for a in fields]
+        numbers = [np.asarray(a) for a in fields + (self.stages, self.reached)]
 
         def one(index):
-            P, Q, cycles, step, limit, fallbacks = (float(a[index]) for a in numbers)
+            P, Q, cycles, step, limit, fallbacks, stages, reached = (float(a[index]) for a in numbers)
+            continued = ""
+            if stages > 0:
+                continued = f", {int(stages)} continuation stages (targets reached {reached:.3g} of the way)"
             return (
                 f"{Status._index_to_message[int(codes[index])]} [P = {P:.3g} (eps_P = {self.eps_p:.3g}), "
                 f"Q = {Q:.3g} (eps_Q = {self.eps_q:.3g}), {int(cycles)} cycles, last step tried "
                 f"alpha = {step:.3g} (bounds allow {limit:.3g}), {int(fallbacks)} fallbacks to the "
-                f"projected gradient]"
+                f"projected gradient{continued}]"
             )
 
         if codes.ndim == 0:

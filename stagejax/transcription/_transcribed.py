@@ -334,6 +334,40 @@ class TranscribedProblem(eqx.Module):
         check_finite_at(self, z)
         return z
 
+    def perturbed_guess(self, rng, spread: float = 0.1, passes: int = 6) -> Array:
+        """The forward-simulated guess from the problem's guessed values, each times a random factor.
+
+        Every free phase duration, free static parameter and control-law parameter of the default guess
+        is multiplied by its own factor, uniform in [1 - spread, 1 + spread] (durations and parameters
+        then clipped to their bounds); the guess is then built from these values as `guess` builds it.
+        For robustness studies (benchmarks/robustness.py).
+
+        Arguments:
+            rng: a `numpy.random.Generator`, or an integer seed for `numpy.random.default_rng`.
+            spread: half-width of the factors' interval.
+            passes: as `guess`.
+
+        Returns:
+            The decision vector.
+        """
+        rng = np.random.default_rng(rng) if not isinstance(rng, np.random.Generator) else rng
+        prob, lay = self.problem, self.layout
+
+        def factor(shape=()):
+            return rng.uniform(1.0 - spread, 1.0 + spread, size=shape)
+
+        durations, law_params, p = guess_parameters(prob, [s + 1 for s in lay.segments])
+        durations = np.array(durations, dtype=float)
+        for i in lay.free_durations:
+            lo, hi = prob.phases[i].duration_bounds
+            durations[i] = np.clip(durations[i] * factor(), lo, hi)
+        p = dict(p)
+        for par in prob.parameters:
+            if par.free:
+                p[par.name] = np.clip(float(p[par.name]) * factor(), par.lower, par.upper)
+        law_params = [[np.asarray(a, dtype=float) * factor(np.shape(a)) for a in per] for per in law_params]
+        return np.asarray(self.guess(passes, start=(durations, law_params, p)))
+
     def guess_from(self, phases, p: dict | None = None, law_params=None) -> Array:
         """A guess from a trajectory in physical units, interpolated onto this mesh.
 
