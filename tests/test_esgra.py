@@ -507,6 +507,36 @@ def test_flat_batch_equals_single_solves():
     np.testing.assert_array_equal(np.asarray(sols.success), np.asarray(level) < 100)
 
 
+# Guesses of HS71 (x0 + N(0, 10) draws, clipped into the box by the solve) far from its feasible set.
+HS71_FAR = jnp.array([[-4.36, 8.62, 18.04, 10.47], [-6.04, -7.65, -1.23, 1.41], [-22.25, 2.81, -7.46, -6.32]])
+
+
+def test_continued_cases_of_a_batch_follow_their_single_solves():
+    # A batch whose cases need the continuation or not, or fail (level 700 is infeasible): the batch's
+    # stage loop runs while some case does, and each case must still end as its own single solve with
+    # the same loop schedule.
+    level = jnp.array([25.0, 25.0, 25.0, 25.0, 700.0, 700.0])
+    batch = eqx.filter_vmap(_hs71)(jnp.full(6, 40.0), level)
+    x0 = jnp.concatenate([X0_HS71[None], HS71_FAR, X0_HS71[None], HS71_FAR[:1]])
+    batched = dataclasses.replace(FLAT, loop=Flat(batch_axis="cases"))
+    sols = eqx.filter_vmap(lambda n, x: minimize(n, x, batched, throw=False), axis_name="cases")(batch, x0)
+    f_star = problem("HS71").f_star
+    for i in range(6):
+        single = minimize(_hs71(40.0, level[i]), x0[i], FLAT, throw=False)
+        assert int(sols.code[i]) == int(single.code)
+        assert int(sols.stages[i]) == int(single.stages)
+        assert int(sols.iterations[i]) == int(single.iterations)
+        assert int(sols.jacobian_evaluations[i]) == int(single.jacobian_evaluations)
+        if bool(single.success):
+            np.testing.assert_allclose(np.asarray(sols.x[i]), np.asarray(single.x), atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(sols.success), np.asarray(level) < 100)
+    # Cases 1 and 2 reached the optimum by continuation; 4 and 5 tried it and failed. (Case 3 restores
+    # directly, to HS71's other KKT point, f = 27.146, with bounds on x1 and x2 active.)
+    np.testing.assert_array_equal(np.asarray(sols.stages) > 0, [False, True, True, False, True, True])
+    for i in (1, 2):
+        assert _close_to_optimum(float(sols.objective[i]), f_star)
+
+
 def test_bad_loop_option_is_refused():
     with pytest.raises(ValueError, match="loop"):
         ESGRA(loop="parallel")
