@@ -537,6 +537,15 @@ def test_continued_cases_of_a_batch_follow_their_single_solves():
         assert _close_to_optimum(float(sols.objective[i]), f_star)
 
 
+def test_continuation_stops_after_max_stages():
+    # From HS71_FAR[0] the default continuation needs 5 stages (the test above); with at most 2 it
+    # stops after them, feasible stages or not, and reports the direct solve's failure.
+    limited = dataclasses.replace(SOLVER, continuation=TargetContinuation(max_stages=2))
+    sol = minimize(_hs71(40.0, 25.0), HS71_FAR[0], limited, throw=False)
+    assert sol.status == Status.restoration_failed
+    assert int(sol.stages) == 2 and float(sol.reached) < 1.0
+
+
 def test_bad_loop_option_is_refused():
     with pytest.raises(ValueError, match="loop"):
         ESGRA(loop="parallel")

@@ -107,7 +107,12 @@ class TargetContinuation(eqx.Module):
                 jnp.where(feasible, jnp.minimum(2.0 * c.step, 1.0), jnp.where(c.homotopy, halved, c.step)),
             )
             stages = c.stages + (ran & c.homotopy).astype(c.stages.dtype)
-            gave_up = ran & c.homotopy & ~feasible & ((halved < self.smallest) | (stages >= self.max_stages))
+            gave_up = (
+                ran
+                & c.homotopy
+                & ~finished
+                & ((~feasible & (halved < self.smallest)) | (stages >= self.max_stages))
+            )
             return _Stages(
                 # A failed first restoration ends at its lowest P, with g there: the continuation's start.
                 x=jnp.where(feasible | first_failed, s.z[:n], c.x),
