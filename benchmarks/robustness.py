@@ -13,6 +13,7 @@ converge is listed with its status summary.
 
 Run:  python benchmarks/robustness.py --n 20 --segments 20 [--scenarios 1 2]
       [--transcriptions collocation shooting] [--seed 0] [--json out.json]
+      python benchmarks/robustness.py --textbook --n 20   (the textbook problems, benchmarks/textbook.py)
 """
 
 from __future__ import annotations
@@ -79,6 +80,85 @@ def study(scenario: str, transcription: str, n: int, segments: int, seed: int) -
     return out
 
 
+def textbook_study(n: int, seed: int, transcriptions, rtol: float) -> list[dict]:
+    """The same study on the textbook problems of benchmarks/textbook.py whose default guess is a forward
+    simulation (the brachistochrone, Goddard's rocket, Delta III; the shuttle's guess is a straight line),
+    at the `--quick` meshes, default ESGRA with max_cycles=500 as there.
+
+    Returns:
+        per problem and transcription, the unperturbed value and per run the value, cycles and status.
+    """
+    from textbook import cases, problem_for
+
+    import stagejax as sj
+
+    out, seen = [], set()
+    for name, build, guess_fn, segs, opts, measure, published in cases(quick=True):
+        if guess_fn is not None or opts or name in seen:
+            continue
+        seen.add(name)
+        for kind in transcriptions:
+            method = (
+                sj.HermiteSimpson(segments=segs)
+                if kind == "collocation"
+                else sj.MultipleShooting(segments=segs)
+            )
+            problem = problem_for(name, build, "HS" if kind == "collocation" else "MS")
+            solver = sj.ESGRA(max_cycles=500)
+            tp = sj.transcribe(problem, method)
+            ref = sj.solve(problem, method, solver)
+            row = {"problem": name, "transcription": kind, "segments": segs, "published": published}
+            row["reference"] = {"value": measure(ref), "cycles": ref.cycles, "converged": ref.success}
+            row["runs"] = []
+            for i in range(n):
+                sol = sj.solve(problem, method, solver, guess=tp.perturbed_guess(seed + i))
+                row["runs"].append(
+                    {
+                        "seed": seed + i,
+                        "converged": sol.success,
+                        "value": measure(sol),
+                        "cycles": sol.cycles,
+                        "stages": int(sol.result.stages),
+                        "summary": str(sol.result.summary),
+                    }
+                )
+            ok = [r for r in row["runs"] if r["converged"]]
+            close = [r for r in ok if abs(r["value"] / row["reference"]["value"] - 1) <= rtol]
+            print(
+                f"{name} {kind} {segs} segments: unperturbed {row['reference']['value']:.6f} "
+                f"({ref.cycles} cycles); perturbed: {len(ok)}/{n} converged, {len(close)}/{n} within "
+                f"{rtol:g} relative, {sum(r['stages'] > 0 for r in row['runs'])} continued",
+                flush=True,
+            )
+            out.append(row)
+    return out
+
+
+def textbook_table(rows: list[dict], rtol: float) -> str:
+    """A markdown table of `textbook_study`."""
+    lines = [
+        "| problem | transcription | segments | unperturbed (cycles) | published | converged | "
+        f"within {rtol:g} rel. | continued | cycles min / median / max |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        runs, ref = r["runs"], r["reference"]
+        ok = [x for x in runs if x["converged"]]
+        close = [x for x in ok if abs(x["value"] / ref["value"] - 1) <= rtol]
+        cyc = [x["cycles"] for x in ok]
+        cycles = f"{min(cyc)} / {int(np.median(cyc))} / {max(cyc)}" if cyc else "-"
+        lines.append(
+            f"| {r['problem']} | {r['transcription']} | {r['segments']} | {ref['value']:.6f} "
+            f"({ref['cycles']}) | {r['published']} | {len(ok)}/{len(runs)} | {len(close)}/{len(runs)} | "
+            f"{sum(x['stages'] > 0 for x in runs)} | {cycles} |"
+        )
+    for r in rows:
+        for x in r["runs"]:
+            if not x["converged"]:
+                lines.append(f"\n{r['problem']} {r['transcription']} seed {x['seed']}: {x['summary']}")
+    return "\n".join(lines)
+
+
 def table(results: list[dict], tolerance: float) -> str:
     """A markdown table: converged runs, runs within `tolerance` kg of the unperturbed payload, payload
     spread and cycles."""
@@ -116,7 +196,20 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first perturbation (default 0)")
     parser.add_argument("--tolerance", type=float, default=0.01, help="payload tolerance [kg] (0.01)")
     parser.add_argument("--json", default=None, help="write the results to this JSON file")
+    parser.add_argument(
+        "--textbook",
+        action="store_true",
+        help="the textbook problems instead of VLM-1 (relative tolerance 1e-4)",
+    )
     args = parser.parse_args(argv)
+    if args.textbook:
+        rows = textbook_study(args.n, args.seed, args.transcriptions, 1e-4)
+        print()
+        print(textbook_table(rows, 1e-4))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(rows, f, indent=1)
+        return 0
     results = []
     for scenario in args.scenarios:
         for transcription in args.transcriptions:
