@@ -498,13 +498,17 @@ def test_flat_batch_equals_single_solves():
     batched = dataclasses.replace(FLAT, loop=Flat(batch_axis="cases"))
     sols = eqx.filter_vmap(lambda n, x: minimize(n, x, batched, throw=False), axis_name="cases")(batch, x0)
     for i in range(6):
-        single = _solve_one(_hs71(radius2[i], level[i]), X0_HS71)
-        assert int(sols.code[i]) == int(single.code)
-        assert int(sols.iterations[i]) == int(single.iterations)
-        assert int(sols.jacobian_evaluations[i]) == int(single.jacobian_evaluations)
-        if bool(single.success):
-            np.testing.assert_allclose(np.asarray(sols.x[i]), np.asarray(single.x), atol=1e-7)
+        _assert_case_follows(sols, i, _solve_one(_hs71(radius2[i], level[i]), X0_HS71))
     np.testing.assert_array_equal(np.asarray(sols.success), np.asarray(level) < 100)
+
+
+def _assert_case_follows(sols, i, single):
+    # Case i of a batched solve ended as its single solve: status, cycles, Jacobian evaluations, x.
+    assert int(sols.code[i]) == int(single.code)
+    assert int(sols.iterations[i]) == int(single.iterations)
+    assert int(sols.jacobian_evaluations[i]) == int(single.jacobian_evaluations)
+    if bool(single.success):
+        np.testing.assert_allclose(np.asarray(sols.x[i]), np.asarray(single.x), atol=1e-7)
 
 
 # Guesses of HS71 (x0 + N(0, 10) draws, clipped into the box by the solve) far from its feasible set.
@@ -523,12 +527,8 @@ def test_continued_cases_of_a_batch_follow_their_single_solves():
     f_star = problem("HS71").f_star
     for i in range(6):
         single = minimize(_hs71(40.0, level[i]), x0[i], FLAT, throw=False)
-        assert int(sols.code[i]) == int(single.code)
+        _assert_case_follows(sols, i, single)
         assert int(sols.stages[i]) == int(single.stages)
-        assert int(sols.iterations[i]) == int(single.iterations)
-        assert int(sols.jacobian_evaluations[i]) == int(single.jacobian_evaluations)
-        if bool(single.success):
-            np.testing.assert_allclose(np.asarray(sols.x[i]), np.asarray(single.x), atol=1e-7)
     np.testing.assert_array_equal(np.asarray(sols.success), np.asarray(level) < 100)
     # Cases 1 and 2 reached the optimum by continuation; 4 and 5 tried it and failed. (Case 3 restores
     # directly, to HS71's other KKT point, f = 27.146, with bounds on x1 and x2 active.)

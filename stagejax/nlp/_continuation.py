@@ -44,7 +44,8 @@ class TargetContinuation(eqx.Module):
     """Continuation on the constraint targets after a failed first restoration (`_continuation.py`).
 
     Arguments:
-        first: the first fraction of the way from the guess's constraint values to the targets.
+        first: the first fraction of the way to the targets, from the constraint values where the first
+            restoration stopped.
         smallest: the continuation gives up when a stage that did not reach a feasible point would need a
             step below this fraction.
         max_stages: at most this many continuation stages (each a whole solve).
@@ -123,10 +124,7 @@ class TargetContinuation(eqx.Module):
                 # The result is the direct solve's, or the continuation's last stage on the problem itself;
                 # a continuation that gives up reports the direct solve's failed first restoration.
                 state=select(ran & (~c.homotopy | finished), s, c.state),
-                cycles=c.cycles + jnp.where(ran, s.cycle, 0),
-                restoration_steps=c.restoration_steps + jnp.where(ran, s.restoration_steps, 0),
-                jacobian_evaluations=c.jacobian_evaluations + jnp.where(ran, s.jacobian_evaluations, 0),
-                fallbacks=c.fallbacks + jnp.where(ran, s.fallbacks, 0),
+                counts=tuple(t + jnp.where(ran, v, 0) for t, v in zip(c.counts, _counters(s), strict=True)),
                 stages=stages,
                 done=c.done | (ran & ~c.homotopy & ~first_failed) | finished | gave_up,
             )
@@ -140,10 +138,7 @@ class TargetContinuation(eqx.Module):
             homotopy=jnp.asarray(False),
             g0=jnp.zeros((fn.me + fn.mi,), start.dtype),
             state=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes),
-            cycles=zero,
-            restoration_steps=zero,
-            jacobian_evaluations=zero,
-            fallbacks=zero,
+            counts=(zero,) * 4,
             stages=zero,
             done=jnp.asarray(False),
         )
@@ -152,15 +147,14 @@ class TargetContinuation(eqx.Module):
         else:
             # A predicate shared by the batch (as the flat loop's): a finished case is a fixed point.
             out = lax.while_loop(lambda c: lax.psum((~c.done).astype(jnp.int32), axis) > 0, body, init)
-        state = eqx.tree_at(
-            lambda s: (s.cycle, s.restoration_steps, s.jacobian_evaluations, s.fallbacks),
-            out.state,
-            (out.cycles, out.restoration_steps, out.jacobian_evaluations, out.fallbacks),
-        )
-        reached = jnp.where(
-            out.homotopy, out.w, jnp.where(state.status == Status.restoration_failed, 0.0, 1.0)
-        )
-        return state, out.stages, reached.astype(start.dtype)
+        state = eqx.tree_at(_counters, out.state, out.counts)
+        # Without continuation stages the direct solve restored (a failed first restoration starts them).
+        return state, out.stages, jnp.where(out.homotopy, out.w, 1.0).astype(start.dtype)
+
+
+def _counters(s: State):
+    # The counters of a stage's state that the continuation sums over its stages.
+    return s.cycle, s.restoration_steps, s.jacobian_evaluations, s.fallbacks
 
 
 class _Stages(eqx.Module):
@@ -172,9 +166,6 @@ class _Stages(eqx.Module):
     homotopy: Array  # the direct solve's first restoration failed: the stages are continuation stages
     g0: Array  # g where the direct solve's first restoration stopped
     state: State  # the result so far
-    cycles: Array
-    restoration_steps: Array
-    jacobian_evaluations: Array
-    fallbacks: Array
+    counts: tuple  # `_counters` summed over the stages run
     stages: Array
     done: Array

@@ -117,8 +117,9 @@ class ESGRA(eqx.Module):
             per step, so it suits NLPs of up to a few thousand variables; x, the objective, the
             multipliers, the violation, P and Q are then those of the polished point.
         continuation: what the solve does when its first restoration fails: `TargetContinuation()`
-            (default) solves a sequence of problems whose constraint targets move from the guess's values
-            to the problem's, each from the end of the last (`_continuation.py`, docs/solver.md); None
+            (default) solves a sequence of problems whose constraint targets move from the values where
+            that restoration stopped to the problem's, each from the end of the last (`_continuation.py`,
+            docs/solver.md); None
             stops with `Status.restoration_failed` at once. A solve whose first restoration succeeds is
             the same either way.
 
