@@ -127,10 +127,10 @@ def test_block_jacobian_holds_every_entry_and_its_products_match_numpy(vlm1_jaco
 def test_non_tridiagonal_pattern_is_refused():
     # Row 0 and row 8 share column 0 but fall in blocks two apart: no block-tridiagonal structure.
     rows = [np.array([0, 1])] + [np.array([i, i + 1]) for i in range(1, 8)] + [np.array([0, 9])]
-    assert gram_structure(rows, [1] * 9, 12, 10, np.array([], int), np.array([], int), target_block=1) is None
+    assert gram_structure(rows, [1] * 9, 12, 10, np.array([], int), target_block=1) is None
     # The same rows without the long-range coupling are accepted.
     rows[-1] = np.array([8, 9])
-    s = gram_structure(rows, [1] * 9, 12, 10, np.array([], int), np.array([], int), target_block=1)
+    s = gram_structure(rows, [1] * 9, 12, 10, np.array([], int), target_block=1)
     assert s is not None and s.banded_rows.shape == (9, 1)
 
 
@@ -151,7 +151,7 @@ def test_small_patterns_against_numpy(num_rows, glob):
     rng = np.random.default_rng(1)
     N = 15
     rows = [np.array([i, i + 1, *glob]) for i in range(9)]
-    s = gram_structure(rows, [1] * 9, num_rows, N, np.array(glob, int), np.arange(N), target_block=1)
+    s = gram_structure(rows, [1] * 9, num_rows, N, np.array(glob, int), target_block=1)
     assert s is not None
     A = np.zeros((num_rows, N))
     for i, c in enumerate(rows):

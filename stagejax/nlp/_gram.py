@@ -6,19 +6,25 @@ consecutive segments, touch local columns (state points, free control nodes) sha
 neighbouring block, plus a few global columns (durations, static parameters, control-law parameters)
 shared by many rows; its remaining rows (control continuity, boundary conditions, inequalities: the
 border) are few. Split A by rows into these banded rows A_1 and the border rows A_2, and A_1 by columns
-into its local part L and its global part G. Then
+into its local part A_L and its global part G. Then
 
-    M = A A^T + ridge I = [[M_11, M_12], [M_21, M_22]],   M_11 = B + G G^T,   B = L L^T + ridge I,
+    M = A A^T + ridge I = [[M_11, M_12], [M_21, M_22]],   M_11 = B + G G^T,   B = A_L A_L^T + ridge I,
 
-where B is block tridiagonal (nb blocks of b rows) and G has k << m columns. A solve M y = r is
+where B is block tridiagonal (nb blocks of b rows) and G has k << m columns. With B = L L^T (L lower
+block bidiagonal, by one pass over the blocks) and
 
-    M_11^{-1} v = B^{-1} v - W C^{-1} W^T v           (Woodbury: W = B^{-1} G, C = I + G^T W)
-    S = M_22 - M_21 M_11^{-1} M_12                    (Schur complement on the border, r_2 x r_2)
-    y_2 = S^{-1} (r_2 - M_21 M_11^{-1} r_1),  y_1 = M_11^{-1} (r_1 - M_12 y_2),
+    Y_G = L^{-1} G,   Y_12 = L^{-1} M_12,   C = I + Y_G^T Y_G,   P = I - Y_G C^{-1} Y_G^T,
 
-with B, C and S factorised by Cholesky (all symmetric positive definite): about m b^2 + m k^2 + m r_2^2
-operations against m^3 / 3 for the dense factor, and no m x m array. On the VLM-1 Jacobians the solves
-are as accurate as the dense Cholesky's (tests/test_gram.py).
+Woodbury's identity gives M_11^{-1} = L^{-T} P L^{-1}, and the Schur complement on the border is
+
+    S = M_22 - M_21 M_11^{-1} M_12 = M_22 - Y_12^T P Y_12          (r_2 x r_2).
+
+A solve M y = r is then q = L^{-1} r_1, y_2 = S^{-1} (r_2 - (P Y_12)^T q), y_1 = L^{-T} (P q - P Y_12 y_2):
+one forward and one backward pass over the blocks. The factorisation computes L with Y_G and Y_12 in the
+same pass (their forward substitution rides along), and factorises C and S by Cholesky (all symmetric
+positive definite): about m b^2 + m k^2 + m r_2^2 operations against m^3 / 3 for the dense factor, and no
+m x m array. On the VLM-1 Jacobians the solves are as accurate as the dense Cholesky's
+(tests/test_gram.py).
 
 `GramStructure` is what a transcription supplies (as `NLP.structure`); `gram_structure` builds it from
 the row patterns and checks that the blocks really are tridiagonal, returning None (dense factorisation)
@@ -49,7 +55,6 @@ class GramStructure(eqx.Module):
         global_cols: (k,) columns shared across blocks (held out of the banded part).
         border_rows: (r_2,) the equality rows outside the banded part. The solver appends the
             inequality rows (and their slack columns) to the border.
-        border_cols: (c_2,) every column that a border row may depend on (slacks aside).
         augmented: False: the structure covers the equality rows and the solver appends the inequality
             rows to the border (`augment`). True: it already describes the slack-augmented Jacobian
             (rows: equalities then inequalities; columns: variables then one slack per inequality),
@@ -60,7 +65,6 @@ class GramStructure(eqx.Module):
     block_cols: Array
     global_cols: Array
     border_rows: Array
-    border_cols: Array
     augmented: bool = eqx.field(static=True, default=False)
 
 
@@ -70,7 +74,6 @@ def gram_structure(
     num_rows: int,
     num_cols: int,
     global_cols: np.ndarray,
-    border_cols: np.ndarray,
     target_block: int = 24,
     row_index: np.ndarray | None = None,
     num_ineq: int = 0,
@@ -84,7 +87,6 @@ def gram_structure(
         num_rows: number of equality rows m_e; the rows not in the band are the border.
         num_cols: number of columns N.
         global_cols: the columns to hold out of the banded part.
-        border_cols: the columns that the border rows (and the inequalities) depend on.
         target_block: consecutive natural blocks are merged into blocks of about this many rows.
         row_index: (len(row_cols),) the Jacobian row of each banded row; default rows 0, 1, ...
         num_ineq: 0 (default): the rows are equalities and the inequalities join the border in the
@@ -145,7 +147,6 @@ def gram_structure(
         jnp.asarray(np.asarray(block_cols, dtype=np.int32)),
         jnp.asarray(np.asarray(global_cols, dtype=np.int32)),
         jnp.asarray(np.asarray(border, dtype=np.int32)),
-        jnp.asarray(np.asarray(np.unique(np.asarray(border_cols, dtype=int)), dtype=np.int32)),
         augmented=num_ineq > 0,
     )
 
@@ -157,25 +158,29 @@ def gram_structure(
 # run than a triangular solve per block).
 
 
-def _btd_cholesky(D, E):
-    """(Li, Ls) of the block-tridiagonal SPD matrix with diagonal blocks D (nb, b, b) and blocks
-    E[k] = B[k, k - 1] (nb, b, b; E[0] = 0)."""
+def _btd_cholesky(D, E, R):
+    """(Li, Ls, Y) of the block-tridiagonal SPD matrix B with diagonal blocks D (nb, b, b) and blocks
+    E[k] = B[k, k - 1] (nb, b, b; E[0] = 0), and the forward substitution Y = L^{-1} R of the right-hand
+    sides R (nb, b, q) in the same pass, one scan step per block."""
     b = D.shape[1]
     eye = jnp.eye(b, dtype=D.dtype)
 
-    def step(prev_inv, blocks):
-        Dk, Ek = blocks
+    def step(carry, blocks):
+        prev_inv, prev_y = carry
+        Dk, Ek, Rk = blocks
         Ls = Ek @ prev_inv.T  # E_k L_{k-1}^{-T}
         Lk = cholesky(Dk - Ls @ Ls.T)
         Lk_inv = solve_lower(Lk, eye)
-        return Lk_inv, (Lk_inv, Ls)
+        yk = Lk_inv @ (Rk - Ls @ prev_y)
+        return (Lk_inv, yk), (Lk_inv, Ls, yk)
 
-    _, (Li, Ls) = lax.scan(step, eye, (D, E))
-    return Li, Ls
+    zero = jnp.zeros(R.shape[1:], R.dtype)
+    _, (Li, Ls, Y) = lax.scan(step, (eye, zero), (D, E, R))
+    return Li, Ls, Y
 
 
-def _btd_solve(Li, Ls, r):
-    """B^{-1} r for r of shape (nb, b, q)."""
+def _btd_forward(Li, Ls, r):
+    """L^{-1} r for r of shape (nb, b, q)."""
 
     def forward(prev, blocks):
         Lik, Lsk, rk = blocks
@@ -184,6 +189,11 @@ def _btd_solve(Li, Ls, r):
 
     zero = jnp.zeros(r.shape[1:], r.dtype)
     _, y = lax.scan(forward, zero, (Li, Ls, r))
+    return y
+
+
+def _btd_backward(Li, Ls, y):
+    """L^{-T} y for y of shape (nb, b, q)."""
     Ls_next = jnp.concatenate([Ls[1:], jnp.zeros_like(Ls[:1])])
 
     def backward(nxt, blocks):
@@ -191,17 +201,16 @@ def _btd_solve(Li, Ls, r):
         xk = Lik.T @ (yk - Lsn.T @ nxt)
         return xk, xk
 
+    zero = jnp.zeros(y.shape[1:], y.dtype)
     _, x = lax.scan(backward, zero, (Li, Ls_next, y), reverse=True)
     return x
 
 
-def _m11_solve(Li, Ls, g1, w, c_chol, v):
-    """M_11^{-1} v = B^{-1} v - W C^{-1} G^T B^{-1} v for v of shape (nb * b, q)."""
-    nb, b = Li.shape[:2]
-    x = _btd_solve(Li, Ls, v.reshape(nb, b, -1)).reshape(nb * b, -1)
-    if g1.shape[1] == 0:
-        return x
-    return x - w @ cho_solve(c_chol, g1.T @ x)
+def _project(yg, c_chol, q):
+    """P q = q - Y_G C^{-1} Y_G^T q (see the module docstring)."""
+    if yg.shape[1] == 0:
+        return q
+    return q - yg @ cho_solve(c_chol, yg.T @ q)
 
 
 class StructuredFactor(eqx.Module):
@@ -209,29 +218,29 @@ class StructuredFactor(eqx.Module):
 
     banded_rows: Array
     border_rows: Array
-    Li: Array  # (nb, b, b) inverses of the diagonal blocks of B's Cholesky factor
+    Li: Array  # (nb, b, b) inverses of the diagonal blocks of B's Cholesky factor L
     Ls: Array  # (nb, b, b) its sub-diagonal blocks
-    g1: Array  # (nb * b, k) global part of the banded rows
-    w: Array  # (nb * b, k) B^{-1} G
-    c_chol: Array  # Cholesky of I + G^T B^{-1} G
-    m12: Array  # (nb * b, r_2)
-    x12: Array  # (nb * b, r_2) M_11^{-1} M_12
-    s_chol: Array  # Cholesky of the border Schur complement
+    yg: Array  # (nb * b, k) Y_G = L^{-1} G
+    c_chol: Array  # Cholesky of C = I + Y_G^T Y_G
+    yx: Array  # (nb * b, r_2) P Y_12
+    s_chol: Array  # Cholesky of the border Schur complement S
 
     def solve(self, r):
         """M^{-1} r for r of shape (m,) or (m, q)."""
         vector = r.ndim == 1
         r = r[:, None] if vector else r
+        nb, b = self.Li.shape[:2]
         # Padding slots (index m) read zeros and are dropped on the way back.
         flat = self.banded_rows.reshape(-1)
-        t = _m11_solve(
-            self.Li, self.Ls, self.g1, self.w, self.c_chol, r.at[flat].get(mode="fill", fill_value=0)
-        )
+        r1 = r.at[flat].get(mode="fill", fill_value=0)
+        q = _btd_forward(self.Li, self.Ls, r1.reshape(nb, b, -1)).reshape(nb * b, -1)
+        p = _project(self.yg, self.c_chol, q)
         y = jnp.zeros_like(r)
         if self.border_rows.shape[0]:
-            y2 = cho_solve(self.s_chol, r[self.border_rows] - self.m12.T @ t)
-            t = t - self.x12 @ y2
+            y2 = cho_solve(self.s_chol, r[self.border_rows] - self.yx.T @ q)
+            p = p - self.yx @ y2
             y = y.at[self.border_rows].set(y2)
+        t = _btd_backward(self.Li, self.Ls, p.reshape(nb, b, -1)).reshape(nb * b, -1)
         y = y.at[flat].set(t, mode="drop")
         return y[:, 0] if vector else y
 
@@ -295,31 +304,28 @@ def factor_blocks(
     D = D + (ridge + pad.reshape(nb, b))[:, :, None] * jnp.eye(b, dtype=dtype)
     E = jnp.einsum("kiw,kjw->kij", prev, own[:-1])
     E = jnp.concatenate([jnp.zeros((1, b, b), dtype), E])
-    Li, Ls = _btd_cholesky(D, E)
-    k = cols.shape[0]
-    w = _btd_solve(Li, Ls, g1.reshape(nb, b, k)).reshape(nb * b, k)
-    c_chol = cholesky(jnp.eye(k, dtype=dtype) + g1.T @ w)
-    r2 = border.shape[0]
-    # Banded and border rows share only the border's columns (slack columns are the border's alone).
-    shared = structure.border_cols
-    # The banded rows on the shared columns, from the blocks: a shared column is global or local.
-    banded_shared = _banded_on(own, g1, structure, shared)
-    m12 = banded_shared @ a2[:, shared].T
-    x12 = _m11_solve(Li, Ls, g1, w, c_chol, m12)
-    schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - m12.T @ x12
+    k, r2 = cols.shape[0], border.shape[0]
+    m12 = _banded_times_border(own, g1, a2, structure)
+    # L^{-1} [G, M_12]: the forward substitution rides along the factor's pass over the blocks.
+    Li, Ls, y = _btd_cholesky(D, E, jnp.concatenate([g1, m12], axis=1).reshape(nb, b, k + r2))
+    y = y.reshape(nb * b, k + r2)
+    yg, y12 = y[:, :k], y[:, k:]
+    c_chol = cholesky(jnp.eye(k, dtype=dtype) + yg.T @ yg)
+    yx = _project(yg, c_chol, y12)
+    schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - y12.T @ yx
     s_chol = cholesky(0.5 * (schur + schur.T))
-    return StructuredFactor(rows, border, Li, Ls, g1, w, c_chol, m12, x12, s_chol)
+    return StructuredFactor(rows, border, Li, Ls, yg, c_chol, yx, s_chol)
 
 
-def _banded_on(own, g1, structure: GramStructure, columns):
-    """(nb * b, len(columns)) the banded rows on the given columns, read from the blocks: a column is
-    either one of the global columns or a local column of some blocks (zero in the others)."""
+def _banded_times_border(own, g1, a2, structure: GramStructure):
+    """M_12 = A_1 A_2^T (nb * b, r_2) from the blocks: each block's rows on its own local columns (all
+    the local columns they touch) and the global part, against the border rows on the same columns."""
     bc, cols = structure.block_cols, structure.global_cols
     nb, b, _ = own.shape
-    local_hit = bc[:, :, None] == columns[None, None, :]  # (nb, w, c)
-    local = jnp.einsum("kbw,kwc->kbc", own, local_hit.astype(own.dtype)).reshape(nb * b, -1)
-    global_hit = (cols[:, None] == columns[None, :]).astype(own.dtype)  # (k, c)
-    return local + g1 @ global_hit
+    r2 = a2.shape[0]
+    border_local = take_filled(a2, jnp.arange(r2)[:, None, None], bc[None, :, :])  # (r_2, nb, w)
+    local = jnp.einsum("kbw,rkw->kbr", own, border_local).reshape(nb * b, r2)
+    return local + g1 @ a2[:, cols].T
 
 
 def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructure:
@@ -333,4 +339,4 @@ def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructu
     border = jnp.concatenate(
         [structure.border_rows, jnp.arange(num_eq, m, dtype=structure.border_rows.dtype)]
     )
-    return GramStructure(rows, structure.block_cols, structure.global_cols, border, structure.border_cols)
+    return GramStructure(rows, structure.block_cols, structure.global_cols, border)

@@ -255,7 +255,6 @@ def band_structure(problem: Problem, grid: Grid, rows: RowPatterns) -> GramStruc
             lay.global_cols() + [c for i in range(P) for c in phase_global_columns(problem, grid, i)],
             dtype=int,
         ),
-        rows.boundary,
         row_index=np.asarray(band_index, dtype=int),
         # With path inequalities in the band, the structure is of the slack-augmented Jacobian.
         num_ineq=grid.num_ineq if banded_ineq else 0,
