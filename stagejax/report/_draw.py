@@ -21,12 +21,30 @@ OPTIMUM = {"color": "C0", "lw": 1.8}
 GUESS = {"color": "C7", "lw": 1.5, "ls": (0, (1, 1.5))}
 
 
+# Margins and gaps between panels [inches]: fixed, and wide enough for the labels of every figure here.
+# (matplotlib's constrained layout would fit them to each figure, at the cost of a second draw, which
+# is most of the drawing time.)
+_LEFT, _RIGHT, _BOTTOM, _TOP = 0.8, 0.15, 0.5, 0.3
+_ROW_GAP, _COLUMN_GAP = 0.55, 0.85
+
+
 def _figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.2)):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size, layout="constrained")
+    width, height = size
+    fig = Figure(figsize=size)
     FigureCanvasAgg(fig)
+    panel_w = (width - _LEFT - _RIGHT - (ncols - 1) * _COLUMN_GAP) / ncols
+    panel_h = (height - _BOTTOM - _TOP - (nrows - 1) * _ROW_GAP) / nrows
+    fig.subplots_adjust(
+        left=_LEFT / width,
+        right=1.0 - _RIGHT / width,
+        bottom=_BOTTOM / height,
+        top=1.0 - _TOP / height,
+        wspace=_COLUMN_GAP / panel_w,
+        hspace=_ROW_GAP / panel_h,
+    )
     axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, axes
 
