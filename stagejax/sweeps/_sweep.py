@@ -177,9 +177,13 @@ def _base_solve(family, base, solver, folder, write):
     stored = load(folder / "base.npz") if folder is not None else None
     seconds = 0.0
     if stored is None:
-        guess = base.guess()
         nominal_row = family.row()
-        run, seconds = compile_case(family, nominal_row, guess, solver)
+        # The case's program depends on the guess's shape only: it is got (compiled, or loaded from the
+        # cache) in a second thread while this one simulates the guess (XLA releases the GIL).
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            pending = pool.submit(compile_case, family, nominal_row, np.zeros(base.layout.size), solver)
+            guess = base.guess()
+            run, seconds = pending.result()
         stored = {k: v for k, v in flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
         if write:
             write_atomic(folder / "base.npz", stored)
