@@ -21,14 +21,16 @@ OPTIMUM = {"color": "C0", "lw": 1.8}
 GUESS = {"color": "C7", "lw": 1.5, "ls": (0, (1, 1.5))}
 
 
-# Margins and gaps between panels [inches]: fixed, and wide enough for the labels of every figure here.
-# (matplotlib's constrained layout would fit them to each figure, at the cost of a second draw, which
-# is most of the drawing time.)
+# Margins and gaps between panels [inches]: fixed, and wide enough for the labels of every figure here and
+# of the sweeps' (stagejax/sweeps/_figures.py). matplotlib's constrained layout would fit them to each
+# figure, at the cost of a second draw, which is most of the drawing time.
 _LEFT, _RIGHT, _BOTTOM, _TOP = 0.8, 0.15, 0.5, 0.3
 _ROW_GAP, _COLUMN_GAP = 0.55, 0.85
 
 
-def _figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.2)):
+def figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.2)):
+    """A matplotlib Figure on the Agg canvas (no pyplot state) with the fixed margins above, and its
+    (nrows, ncols) array of axes."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -73,7 +75,7 @@ def _phase_lines(ax, end_times) -> None:
 
 def _trajectory(spec: dict, path: Path) -> Path:
     # One quantity vs time: the guess, the re-simulated optimum and the transcription's nodes.
-    fig, axes = _figure()
+    fig, axes = figure()
     ax = axes[0, 0]
     ax.plot(*spec["guess"], **GUESS, label="initial guess")
     ax.plot(*spec["optimum"], **OPTIMUM, label="optimum (re-simulated)")
@@ -88,7 +90,7 @@ def _trajectory(spec: dict, path: Path) -> Path:
 
 def _history(spec: dict, path: Path) -> Path:
     # A per-cycle quantity, one line per case, with reference lines (the paper's values).
-    fig, axes = _figure()
+    fig, axes = figure()
     ax = axes[0, 0]
     for i, (y, label) in enumerate(spec["lines"]):
         ax.plot(np.arange(len(y)), y, marker="o", ms=3, lw=1.3, color=f"C{i}", label=label)
@@ -115,7 +117,7 @@ def _history(spec: dict, path: Path) -> Path:
 def _loads(spec: dict, path: Path) -> Path:
     # Stacked panels of load histories vs time, each with its limit (or none).
     panels = spec["panels"]
-    fig, axes = _figure(len(panels), 1, size=(7.0, 6.0))
+    fig, axes = figure(len(panels), 1, size=(7.0, 6.0))
     for ax, panel in zip(axes[:, 0], panels, strict=True):
         ax.plot(spec["t"], panel["y"], **OPTIMUM, label="optimum (re-simulated)")
         if panel["limit"] is not None:
@@ -132,7 +134,7 @@ def _loads(spec: dict, path: Path) -> Path:
 def _propellant(spec: dict, path: Path) -> Path:
     # Stacked propellant masses per configuration beside its payload, with the paper's payloads.
     x = np.arange(len(spec["labels"]))
-    fig, axes = _figure(1, 2, size=(11.0, 4.4))
+    fig, axes = figure(1, 2, size=(11.0, 4.4))
     ax, bx = axes[0]
     bottom = np.zeros(len(x))
     for k, (mp, color) in enumerate(zip(spec["stages_t"], ("C0", "C1", "C2"), strict=True), start=1):
@@ -176,7 +178,7 @@ def warm_up() -> None:
     labels) are then ready, which the first real figure would otherwise pay for."""
     import io
 
-    fig, axes = _figure(size=(2.0, 2.0))
+    fig, axes = figure(size=(2.0, 2.0))
     axes[0, 0].semilogy([0.0, 1.0], [1e-6, 1.0], label="x")
     axes[0, 0].legend()
     fig.savefig(io.BytesIO(), dpi=30)

@@ -58,8 +58,7 @@ def sweep_figures(
     Returns:
         The paths written.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from ..report._draw import figure
 
     stem = Path(stem)
     varying = [i for i, a in enumerate(result.axes) if len(a) > 1]
@@ -69,21 +68,13 @@ def sweep_figures(
     paths = []
     for column, label in columns.items():
         data = np.asarray(result.table[column], dtype=float).reshape(result.shape)
-        # Agg canvas, no pyplot state; fixed margins [inches] (a layout engine would draw twice) that
-        # leave room for the colour bar's labels on the right of a plane.
-        width, height = 6.0, 4.5
-        fig = Figure(figsize=(width, height))
-        FigureCanvasAgg(fig)
-        right = 0.25 if len(varying) == 1 else 0.1
-        fig.subplots_adjust(
-            left=0.85 / width, right=1 - right / width, bottom=0.55 / height, top=1 - 0.35 / height
-        )
-        ax = fig.subplots()
+        fig, axes = figure(size=(6.0, 4.5))
+        ax = axes[0, 0]
         if len(varying) == 2:
             _plane(ax, fig, result, data, ok, *varying, label, axis_label)
         else:
             _line(ax, result, data, ok, varying[0], label, axis_label)
-        ax.set_title(f"{result.label}: {label.split(' [')[0]}")
+        ax.set_title(f"{result.label}: {label.split(' [')[0]}", fontsize=10)
         ax.legend(loc="best", fontsize=8)
         path = stem.with_name(f"{stem.name}_{column.removesuffix('_kg')}.png")
         fig.savefig(path, dpi=120)
