@@ -35,9 +35,11 @@ def control_values(problem: Problem, i: int, law_params, tau, t, x, p) -> Array:
 # The forward-simulated guess and the re-simulation of an optimum share one compiled program: the same
 # integrator and step limit, and a grid of saved points of one length (`save_grid`: the union of the
 # points asked for, padded to SAVED_POINTS with repeats of the last point, which cost nothing).
+# MAX_STEPS is the step limit of one phase's integration and the length of its dense-output buffer
+# (one step's interpolation data: a few hundred floats for Dopri8 and seven states).
 # (diffrax is imported where a program is traced, not with stagejax: a run whose programs all come from
 # the cache never needs it.)
-MAX_STEPS = 100_000
+MAX_STEPS = 4096
 SAVED_POINTS = 201
 
 
@@ -77,7 +79,7 @@ def simulate_phases(
         save_taus: per phase, the normalised times in [0, 1] at which to save (0 first, 1 last).
         rtol, atol: tolerances of the adaptive step control (on scaled states); runtime values.
         solver: diffrax solver; default (None) `diffrax.Dopri8()`.
-        max_steps: step limit of each integration between two saved points.
+        max_steps: step limit of each phase's integration (a phase that needs more fails, `ok` False).
 
     Returns:
         The per-phase histories, and (P,) booleans: whether each phase integrated successfully.
@@ -114,13 +116,13 @@ def _as_arrays(tree):
 def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_steps):
     """Integrate every phase under its control laws, saving at the normalised times `grid` (traceable).
 
-    One diffrax solve per interval of the grid (an empty interval takes no step), in a scan over the
-    intervals inside a scan over the phases; the phase index selects the phase's control laws (a
-    switch) and its dynamics (stacked by structure, as in the transcriptions). So the program holds one
-    integrator whatever the number of phases, and the grid, the tolerances and every number of the
-    problem are runtime inputs. (Saving
-    with `SaveAt(ts=...)` instead would put host callbacks, diffrax's checks of the times, into the
-    program, and a program with callbacks cannot be stored.)
+    One adaptive diffrax solve per phase, in a scan over the phases; the saved points are read from the
+    solver's own dense output (`SaveAt(dense=True)`), so the save grid costs no steps. The phase index
+    selects the phase's control laws (a switch) and its dynamics (stacked by structure, as in the
+    transcriptions). So the program holds one integrator whatever the number of phases, and the grid, the
+    tolerances and every number of the problem are runtime inputs. (Saving with `SaveAt(ts=...)` instead
+    would put host callbacks, diffrax's checks of the times, into the program, and a program with callbacks
+    cannot be stored.)
 
     Arguments:
         grid: (K,) non-decreasing normalised save times, from 0 to 1.
@@ -191,26 +193,24 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
             y = enter(i, y)
         args = (i, t_start, durations[i])
 
-        def interval(y, k):
-            sol = diffrax.diffeqsolve(
-                term,
-                solver,
-                t0=grid[k],
-                t1=grid[k + 1],
-                dt0=None,
-                y0=y,
-                args=args,
-                stepsize_controller=controller,
-                max_steps=max_steps,
-                throw=False,
-            )
-            return sol.ys[-1], (sol.ys[-1], sol.result == diffrax.RESULTS.successful)
-
-        y_end, (ys, oks) = lax.scan(interval, y, jnp.arange(grid.shape[0] - 1))
-        xs = jnp.concatenate([y[None], ys]) * scale
+        sol = diffrax.diffeqsolve(
+            term,
+            solver,
+            t0=0.0,
+            t1=1.0,
+            dt0=None,
+            y0=y,
+            args=args,
+            saveat=diffrax.SaveAt(t1=True, dense=True),
+            stepsize_controller=controller,
+            max_steps=max_steps,
+            throw=False,
+        )
+        y_end = sol.ys[-1]
+        xs = jax.vmap(sol.evaluate)(grid) * scale
         ts = t_start + durations[i] * grid
         us = jax.vmap(lambda s, t, x: controls(i, s, t, x))(grid, ts, xs)
-        return (y_end, t_start + durations[i]), (ts, xs, us, jnp.all(oks))
+        return (y_end, t_start + durations[i]), (ts, xs, us, sol.result == diffrax.RESULTS.successful)
 
     start = (jnp.asarray(x0, dtype=float) / scale, jnp.asarray(problem.t0, dtype=float))
     _, (ts, xs, us, ok) = lax.scan(phase, start, jnp.arange(P))
