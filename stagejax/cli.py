@@ -18,7 +18,6 @@ import datetime
 import math
 import re
 import sys
-import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -184,20 +183,15 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False, ma
     return solution, resim, summary
 
 
-def _preload_matplotlib() -> None:
-    # Imported while the solve runs (XLA releases the GIL): the figures at the end then start at once.
-    import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.figure  # noqa: F401
-
-
 def _cmd_solve(args) -> int:
     from .report import case_figures, case_report, write_json
+    from .report._draw import preload
     from .report.figures import FigureWorker
 
     # Half the figures are drawn by a second process, started now: it imports matplotlib on the other
     # core while this one solves.
     worker = FigureWorker()
-    threading.Thread(target=_preload_matplotlib, daemon=True).start()
+    preload()
     try:
         data = _load_data(args.data)
         solution, resim, summary = _solve_case(

@@ -28,6 +28,19 @@ _LEFT, _RIGHT, _BOTTOM, _TOP = 0.8, 0.15, 0.5, 0.3
 _ROW_GAP, _COLUMN_GAP = 0.55, 0.85
 
 
+def preload() -> None:
+    """Import matplotlib's Figure and Agg canvas in a daemon thread, so that figures drawn after a solve or
+    a sweep start at once: the import (about a second) runs while compiled programs, which release the
+    GIL, compute."""
+    import threading
+
+    def load():
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+
+    threading.Thread(target=load, daemon=True).start()
+
+
 def figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.2)):
     """A matplotlib Figure on the Agg canvas (no pyplot state) with the fixed margins above, and its
     (nrows, ncols) array of axes."""

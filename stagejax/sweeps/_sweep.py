@@ -291,6 +291,10 @@ def sweep(
         }
         (folder / "arguments.json").write_text(json.dumps(arguments, indent=1))
 
+    if figures and out is not None and jax.process_index() == 0:
+        from ..report._draw import preload
+
+        preload()  # matplotlib is imported while the cases are solved
     # Built once: a generic family's base() calls its builder.
     base = family.base()
     n = base.layout.size
