@@ -175,7 +175,7 @@ def simulate(
     solution: OCPSolution | Trajectory,
     rtol: float = 1e-11,
     atol: float = 1e-12,
-    points: int = 201,
+    points: int = 1001,
 ) -> Resimulation:
     """Re-integrate the control laws of a solution with diffrax (Dopri8), independent of the mesh.
 

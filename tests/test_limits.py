@@ -3,7 +3,7 @@ physics, the refusal of bad limits, and one constrained solve on the small mesh 
 
 The solve is scenario 1, collocation, 5 segments per phase, q_max = 40 kPa (the unconstrained optimum
 peaks near 48 kPa, so the limit is active). On this mesh the Hermite-Simpson points of the stage-1 burn
-are about 6 s apart and the path inequality holds only there; the re-simulation (Dopri8, 201 saved points
+are about 6 s apart and the path inequality holds only there; the re-simulation (Dopri8, 1001 saved points
 per phase) flies the optimal controls without the mesh, so its largest q may exceed the limit by the
 discretisation error of the coarse mesh. Measured on this mesh: 40.150 kPa (+0.38 %) at 59.8 s, payload
 141.29 kg against 144.85 kg without the limit (whose peak is 48.0 kPa at 55.4 s). `RESIM_Q_TOL` = 1.5 %

@@ -6,6 +6,7 @@ simulation and scipy's DOP853, and `simulate` re-flying a brachistochrone optimu
 import math
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -257,3 +258,23 @@ def test_simulate_reproduces_the_brachistochrone_optimum(kind):
     assert err < 1e-3
     assert float(jnp.abs(res.equality).max()) < 1e-3
     np.testing.assert_allclose(np.asarray(res.phases[0].t[-1]), float(traj.durations[0]), rtol=1e-12)
+
+
+class _FastOscillator(eqx.Module):
+    """x'' = -omega^2 x with omega = 2000 rad/s: a 10 s phase takes thousands of periods."""
+
+    def __call__(self, t, x, u, p):
+        return jnp.stack([x[1], -(2000.0**2) * x[0]])
+
+
+def test_a_guess_that_does_not_integrate_is_reported():
+    # About 3 200 periods in 10 s: far more than MAX_STEPS Dopri8 steps at the guess's tolerance. The
+    # guess is still returned (finite), but not silently: the warning names the phase.
+    phase = Phase("ringing", _FastOscillator(), (Constant(guess=0.0),), duration=10.0)
+    problem = Problem((phase,), ("x", "v"), ("u",), x0=jnp.array([1.0, 0.0]), objective=lambda b: b.t_end[0])
+    tp = transcribe(problem, HermiteSimpson(segments=4))
+    with pytest.warns(RuntimeWarning, match=r"did not integrate phase\(s\) \['ringing'\]"):
+        tp.guess()
+    # The same limit reaches the re-simulation as its `integrated` flags.
+    hist, ok = simulate_phases(problem, [10.0], [[np.zeros(1)]], {}, problem.x0, (np.linspace(0, 1, 3),))
+    assert not bool(np.asarray(ok)[0])

@@ -34,13 +34,15 @@ def control_values(problem: Problem, i: int, law_params, tau, t, x, p) -> Array:
 
 # The forward-simulated guess and the re-simulation of an optimum share one compiled program: the same
 # integrator and step limit, and a grid of saved points of one length (`save_grid`: the union of the
-# points asked for, padded to SAVED_POINTS with repeats of the last point, which cost nothing).
+# points asked for, padded to SAVED_POINTS with repeats of the last point). Saved points are read from the
+# integrator's dense output and cost no steps, so the re-simulation saves many: its largest dynamic
+# pressure, a peak on a kink of the trajectory, is then sampled to a few Pa.
 # MAX_STEPS is the step limit of one phase's integration and the length of its dense-output buffer
 # (one step's interpolation data: a few hundred floats for Dopri8 and seven states).
 # (diffrax is imported where a program is traced, not with stagejax: a run whose programs all come from
 # the cache never needs it.)
 MAX_STEPS = 4096
-SAVED_POINTS = 201
+SAVED_POINTS = 1001
 
 
 def save_grid(save_taus) -> np.ndarray:

@@ -145,7 +145,7 @@ def load_histories(problem, resim, p) -> dict[str, list[np.ndarray]]:
 
     Arguments:
         problem: the ascent problem.
-        resim: its `Resimulation` (saved points: `simulate(..., points=)` per phase, 201 by default).
+        resim: its `Resimulation` (saved points: `simulate(..., points=)` per phase, 1001 by default).
         p: the parameter dict of the solution.
 
     Returns:
@@ -184,7 +184,7 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         burn is optimised (~0 when Eq. 22 is active), the branch of the launch yaw ("north"/"south" of
         east), and the per-cycle history of P, Q and the payload; the structural limits of the problem
         (`max_q_pa`, `max_axial_g`, None where absent) and the largest dynamic pressure and axial load
-        factor of the re-simulation at its saved points (201 per phase by default) with their times
+        factor of the re-simulation at its saved points (1001 per phase by default) with their times
         (`resim_max_q_pa`, `resim_max_axial_g`, `..._time_s`).
     """
     from .._solve import history_arrays, simulate

@@ -76,7 +76,7 @@ def orbit_errors(tp, z, resim=None):
 def flight_load_maxima(tp, z, resim=None):
     """Largest dynamic pressure [Pa] and axial load factor [-] of the re-simulated case (traceable).
 
-    Taken at the re-simulation's saved points (201 per phase, `stagejax.simulate`); the sweep table's
+    Taken at the re-simulation's saved points (1001 per phase, `stagejax.simulate`); the sweep table's
     `resim_max_q_pa` and `resim_max_axial_g`. `resim`: the re-simulation of z when the caller has it.
     """
     traj = tp.unpack(z)

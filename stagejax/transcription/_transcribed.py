@@ -11,6 +11,8 @@ equalities. Inequalities: the problem's inequalities, then the path inequalities
 
 from __future__ import annotations
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -21,7 +23,7 @@ from .._cache import memoized
 from .._checks import clipped_law_params
 from ..nlp._gram import GramStructure
 from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess, phase_groups
-from ..problem._simulate import PhaseHistory, control_values, guess_parameters, simulate_phases
+from ..problem._simulate import MAX_STEPS, PhaseHistory, control_values, guess_parameters, simulate_phases
 from ._base import AbstractTranscription
 from ._colouring import ColoredJacobian, band_structure, color_pattern, row_patterns
 from ._grid import Decoded, Grid, Layout, boundary_of, decision_bounds, decode, encode, grid
@@ -320,16 +322,24 @@ class TranscribedProblem(eqx.Module):
         taus = tuple(np.asarray(self.method.point_taus(s)) for s in lay.segments)
 
         def run(params):
-            hist, _ = simulate_phases(prob, durations, params, p, prob.x0, taus)
-            return hist
+            return simulate_phases(prob, durations, params, p, prob.x0, taus)
 
         for _ in range(passes):
-            hist = run(law_params)
+            hist, _ = run(law_params)
             u_start = np.stack([np.asarray(h.u[0]) for h in hist])
             u_end = np.stack([np.asarray(h.u[-1]) for h in hist])
             law_params = fixed_point_guess(prob, law_params, lambda _, a=u_start, b=u_end: (a, b))
             law_params = clipped_law_params(prob, law_params, nodes)
-        hist = run(law_params)
+        hist, ok = run(law_params)
+        failed = [ph.name for ph, good in zip(prob.phases, np.asarray(ok), strict=True) if not good]
+        if failed:
+            warnings.warn(
+                f"the forward simulation of the guess did not integrate phase(s) {failed} (more than "
+                f"{MAX_STEPS} steps, or dynamics that are not finite): from there on their guessed states "
+                f"are not a simulation of the guessed controls.",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         z = self.encode(durations, p, law_params, [h.x for h in hist])
         check_finite_at(self, z)
         return z
