@@ -2,7 +2,7 @@
 
     stagejax sweep vlm1 --grid r2=0.12:0.15:4 --grid ms02=300,383,450 [--scenario {nominal,1,2}]
                         [--transcription {collocation,shooting}] [--segments N] [--batch B] [--out DIR]
-                        [--warm-start {nominal,guess}] [--no-figures] [--data FILE]
+                        [--warm-start {auto,nominal,chain,guess}] [--no-figures] [--data FILE]
                         [--max-q PA] [--max-axial-g G]
                         [--coordinator HOST:PORT --num-processes N --process-id I [--timeout S]]
 
@@ -98,7 +98,7 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=_positive, default=None, help="threads of the threads runner (cores)")
     p.add_argument("--out", type=Path, default=Path("results/sweep"), help="output folder (results/sweep)")
-    p.add_argument("--warm-start", choices=("nominal", "guess"), default="nominal")
+    p.add_argument("--warm-start", choices=("auto", "nominal", "chain", "guess"), default="auto")
     p.add_argument("--no-figures", action="store_true", help="write the CSV and NPZ only")
     p.add_argument("--data", type=Path, default=None, help="vehicle data TOML (default: packaged vlm1.toml)")
     job = p.add_argument_group(

@@ -304,6 +304,7 @@ def test_threads_runner_gives_the_vmapped_table(swept, tmp_path):
         figures=False,
         runner="threads",
         workers=2,
+        warm_start="nominal",
     )
     assert threads.runner == "threads" and result.runner == "vmap"
     assert threads.key != result.key  # the runners' batches are never mixed on a resume
@@ -316,6 +317,29 @@ def test_threads_runner_gives_the_vmapped_table(swept, tmp_path):
     # On this one-device CPU "auto" picks the threads.
     assert sj.sweeps.resolve_runner("auto") == "threads"
     assert sj.sweeps.resolve_runner("vmap") == "vmap"
+
+
+@pytest.mark.slow
+def test_chained_warm_starts_agree_with_the_nominal_ones(swept, tmp_path):
+    # The threads runner's default: along each grid line of a batch (here ms02, 2 cases per line), a case
+    # starts from the optimum of the one before it. The first case of a line starts from the nominal
+    # optimum, as in the vmapped table, so it is that case to round-off; the second is the same optimum to
+    # the solver's tolerance (eps_Q = 1e-8), reached in no more cycles.
+    _, result = swept
+    chained = sweep_vlm1(
+        SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=tmp_path, progress=False, figures=False, workers=2
+    )
+    assert chained.runner == "threads" and chained.key != result.key
+    assert np.all(chained.status_codes == 0), chained.status_codes
+    first = np.arange(0, len(result.values), len(GRID["ms02"]))
+    np.testing.assert_array_equal(chained.table["cycles"][first], result.table["cycles"][first])
+    np.testing.assert_allclose(
+        chained.table["payload_kg"][first], result.table["payload_kg"][first], rtol=0, atol=1e-6
+    )
+    np.testing.assert_allclose(chained.table["payload_kg"], result.table["payload_kg"], rtol=0, atol=1e-4)
+    assert chained.table["cycles"].sum() <= result.table["cycles"].sum()
+    with pytest.raises(ValueError, match="runner='threads'"):
+        sweep_vlm1(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, runner="vmap", warm_start="chain")
 
 
 @pytest.mark.slow

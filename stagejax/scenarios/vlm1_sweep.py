@@ -192,7 +192,7 @@ def sweep_vlm1(
     segments: int = SWEEP_SEGMENTS,
     batch: int = 32,
     out: str | os.PathLike | None = None,
-    warm_start: str | np.ndarray = "nominal",
+    warm_start: str | np.ndarray = "auto",
     data: VehicleData | None = None,
     solver: ESGRA | None = None,
     shard: bool = True,

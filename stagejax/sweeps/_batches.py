@@ -81,22 +81,39 @@ class CaseQueue:
     """The threads runner: every pending case of the sweep is queued at once, so a thread takes the next
     case (of a later batch, too) as soon as its last one is done, and a batch is collected, in order, when
     all its cases are. XLA runs a compiled program without holding the GIL, so the threads solve side by
-    side."""
+    side.
 
-    def __init__(self, run, z0, workers: int):
-        self._run, self._z0 = run, z0
+    With `chained`, a run of consecutive cases of a batch that lie on one grid line is one task: its cases
+    are solved in order, each from the optimum of the one before it when that converged (else, and for the
+    first, from `z0`). Which cases chain depends on the batches only, never on the threads' timing."""
+
+    def __init__(self, run, z0, workers: int, chained: bool = False):
+        self._run, self._z0, self._chained = run, z0, chained
         self._pool = concurrent.futures.ThreadPoolExecutor(workers)
         self._pending: dict[int, list] = {}
 
-    def _one(self, row) -> dict[str, np.ndarray]:
-        return flatten_result(jax.block_until_ready(self._run(row, self._z0)))
+    def _solve(self, rows) -> list[dict[str, np.ndarray]]:
+        z0, out = self._z0, []
+        for row in rows:
+            result = jax.block_until_ready(self._run(row, z0))
+            out.append(flatten_result(result))
+            z0 = result.z if self._chained and bool(result.success) else self._z0
+        return out
 
-    def submit(self, b: int, rows) -> None:
-        self._pending[b] = [self._pool.submit(self._one, row) for row in rows]
+    def submit(self, b: int, rows, lines=None) -> None:
+        """Queue the cases `rows` of batch b; `lines[k]` is the grid line of case k (a chain shares one)."""
+        if not self._chained or lines is None:
+            self._pending[b] = [self._pool.submit(self._solve, [row]) for row in rows]
+            return
+        cuts = [k for k in range(1, len(rows)) if lines[k] != lines[k - 1]]
+        self._pending[b] = [
+            self._pool.submit(self._solve, rows[lo:hi])
+            for lo, hi in zip([0, *cuts], [*cuts, len(rows)], strict=True)
+        ]
 
     def collect(self, b: int) -> dict[str, np.ndarray]:
         """The cases of batch b stacked like a vmapped batch's (waits for them)."""
-        solved = [f.result() for f in self._pending.pop(b)]
+        solved = [r for f in self._pending.pop(b) for r in f.result()]
         return {k: np.stack([r[k] for r in solved]) for k in solved[0]}
 
     def close(self) -> None:

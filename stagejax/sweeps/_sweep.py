@@ -37,7 +37,7 @@ from ._family import AbstractFamily, as_family
 from ._table import OUTPUT, case_table, table_columns, write_tables
 
 _FORMAT = 2  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
-WARM_STARTS = ("nominal", "guess")
+WARM_STARTS = ("auto", "nominal", "chain", "guess")
 RUNNERS = ("auto", "vmap", "threads")
 
 
@@ -216,7 +216,7 @@ def sweep(
     batch: int = 32,
     out: str | os.PathLike | None = None,
     stem: str = "sweep",
-    warm_start: str | np.ndarray = "nominal",
+    warm_start: str | np.ndarray = "auto",
     solver: ESGRA | None = None,
     shard: bool = True,
     runner: str = "auto",
@@ -239,7 +239,13 @@ def sweep(
             keeps everything in memory (no resume).
         stem: file name stem of the tables and figures in `out` (the names are appended).
         warm_start: "nominal" (solve the nominal problem once from its guess and start every case from
-            its optimum), "guess" (every case from the nominal problem's guess) or an (n,) decision vector.
+            its optimum), "chain" (threads runner: within a batch, the cases that differ only in the
+            last name are solved in order by one thread, each from the optimum of the one before it when
+            that converged, the first from the nominal optimum), "guess" (every case from the nominal
+            problem's guess), an (n,) decision vector, or "auto" (the default: "chain" with the threads
+            runner, "nominal" with the vmap runner). A chained case starts next to its solution and
+            needs about half the cycles; its optimum agrees with the nominal start's to the solver's
+            tolerance, not to round-off.
         solver: ESGRA options (default `ESGRA()`).
         shard: shard the batch axis over all JAX devices ("vmap" runner).
         runner: "vmap" (one vmapped solve per batch), "threads" (the single-case program on each case,
@@ -270,6 +276,13 @@ def sweep(
     family.check(names)
     if isinstance(warm_start, str) and warm_start not in WARM_STARTS:
         raise ValueError(f"sweep(warm_start={warm_start!r}): use one of {WARM_STARTS} or a decision vector.")
+    if isinstance(warm_start, str) and warm_start == "auto":
+        warm_start = "chain" if runner == "threads" else "nominal"
+    if isinstance(warm_start, str) and warm_start == "chain" and runner != "threads":
+        raise ValueError(
+            "sweep(warm_start='chain') solves each case after its neighbour, one at a time: it needs "
+            "runner='threads'; the vmap runner solves a batch at once (use warm_start='nominal')."
+        )
     n_dev = len(jax.devices()) if shard and runner == "vmap" else 1
     # Never wider than the grid: a 3-case sweep in a batch of 32 would solve 29 padding cases.
     batch = min(batch, len(cases))
@@ -348,7 +361,7 @@ def sweep(
             run, compile_s = compile_case(family, nominal_row, np.zeros(n), solver)
 
         nominal_record: dict[str, float] = {}
-        if isinstance(warm_start, str) and warm_start == "nominal":
+        if isinstance(warm_start, str) and warm_start in ("nominal", "chain"):
             if exchange is None or exchange.lead:
                 z_start, nominal_record, seconds = _base_solve(family, base, solver, folder, write)
                 compile_s += seconds
@@ -388,9 +401,17 @@ def sweep(
                     }
                 else:
                     if queue is None:  # every case of this process's share is queued at once
-                        queue = CaseQueue(run, z_start, workers)
+                        queue = CaseQueue(
+                            run,
+                            z_start,
+                            workers,
+                            chained=isinstance(warm_start, str) and warm_start == "chain",
+                        )
                         for later in mine:
-                            queue.submit(later, batch_rows(later)[1][: store.size(later)])
+                            first = later * batch
+                            # A chain: consecutive cases of the batch that differ only in the last name.
+                            lines = (np.arange(first, first + store.size(later)) // len(axes[-1])).tolist()
+                            queue.submit(later, batch_rows(later)[1][: store.size(later)], lines)
                     arrays = queue.collect(b)
                 finish(b, rows, arrays)
         finally:
