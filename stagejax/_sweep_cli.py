@@ -98,7 +98,14 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=_positive, default=None, help="threads of the threads runner (cores)")
     p.add_argument("--out", type=Path, default=Path("results/sweep"), help="output folder (results/sweep)")
-    p.add_argument("--warm-start", choices=("auto", "nominal", "chain", "guess"), default="auto")
+    p.add_argument(
+        "--warm-start",
+        choices=("auto", "nominal", "chain", "guess"),
+        default="auto",
+        help="nominal: every case from the nominal optimum; chain (threads runner): along each grid line "
+        "of a batch from the neighbour's optimum; guess: from the nominal guess; auto (default): chain "
+        "with the threads runner, else nominal",
+    )
     p.add_argument("--no-figures", action="store_true", help="write the CSV and NPZ only")
     p.add_argument("--data", type=Path, default=None, help="vehicle data TOML (default: packaged vlm1.toml)")
     job = p.add_argument_group(
