@@ -327,7 +327,15 @@ def test_chained_warm_starts_agree_with_the_nominal_ones(swept, tmp_path):
     # the solver's tolerance (eps_Q = 1e-8), reached in no more cycles.
     _, result = swept
     chained = sweep_vlm1(
-        SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, out=tmp_path, progress=False, figures=False, workers=2
+        SCENARIO,
+        GRID,
+        segments=SEGMENTS,
+        batch=BATCH,
+        out=tmp_path,
+        progress=False,
+        figures=False,
+        workers=2,
+        warm_start="chain",
     )
     assert chained.runner == "threads" and chained.key != result.key
     assert np.all(chained.status_codes == 0), chained.status_codes
@@ -340,6 +348,10 @@ def test_chained_warm_starts_agree_with_the_nominal_ones(swept, tmp_path):
     assert chained.table["cycles"].sum() <= result.table["cycles"].sum()
     with pytest.raises(ValueError, match="runner='threads'"):
         sweep_vlm1(SCENARIO, GRID, segments=SEGMENTS, batch=BATCH, runner="vmap", warm_start="chain")
+    # "auto" chains only with two chains or more per batch on average: this grid has three in two batches
+    # (lines of two cases in batches of four), 12 x 12 in batches of 32 fifteen in five.
+    assert sj.sweeps._sweep._chains(6, BATCH, 2) == 3
+    assert sj.sweeps._sweep._chains(144, 32, 12) == 15
 
 
 @pytest.mark.slow

@@ -158,6 +158,12 @@ def sweep_key(family: AbstractFamily, names, axes, batch, warm_start, solver: ES
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def _chains(n_cases: int, batch: int, line: int) -> int:
+    """The number of chained tasks of a sweep: per batch, the grid lines (of `line` cases) it touches."""
+    index = np.arange(n_cases)
+    return len(set(zip((index // batch).tolist(), (index // line).tolist(), strict=True)))
+
+
 def resolve_runner(runner: str, shard: bool = True) -> str:
     """The runner a sweep uses: "auto" is "threads" on a CPU with one JAX device per process, else "vmap".
 
@@ -243,9 +249,9 @@ def sweep(
             last name are solved in order by one thread, each from the optimum of the one before it when
             that converged, the first from the nominal optimum), "guess" (every case from the nominal
             problem's guess), an (n,) decision vector, or "auto" (the default: "chain" with the threads
-            runner, "nominal" with the vmap runner). A chained case starts next to its solution and
-            needs about half the cycles; its optimum agrees with the nominal start's to the solver's
-            tolerance, not to round-off.
+            runner when the batches hold two chains or more on average, else "nominal").
+            A chained case starts next to its solution and needs about half the cycles; its optimum
+            agrees with the nominal start's to the solver's tolerance, not to round-off.
         solver: ESGRA options (default `ESGRA()`).
         shard: shard the batch axis over all JAX devices ("vmap" runner).
         runner: "vmap" (one vmapped solve per batch), "threads" (the single-case program on each case,
@@ -276,8 +282,6 @@ def sweep(
     family.check(names)
     if isinstance(warm_start, str) and warm_start not in WARM_STARTS:
         raise ValueError(f"sweep(warm_start={warm_start!r}): use one of {WARM_STARTS} or a decision vector.")
-    if isinstance(warm_start, str) and warm_start == "auto":
-        warm_start = "chain" if runner == "threads" else "nominal"
     if isinstance(warm_start, str) and warm_start == "chain" and runner != "threads":
         raise ValueError(
             "sweep(warm_start='chain') solves each case after its neighbour, one at a time: it needs "
@@ -287,6 +291,12 @@ def sweep(
     # Never wider than the grid: a 3-case sweep in a batch of 32 would solve 29 padding cases.
     batch = min(batch, len(cases))
     batch = -(-batch // n_dev) * n_dev
+    if isinstance(warm_start, str) and warm_start == "auto":
+        # Chains only where a batch has two or more on average (a one-line batch would be one chain, on
+        # one thread). The rule reads the grid and the batch only, so every process of a job, whatever
+        # its threads, resolves it alike (and the table is the one-process table).
+        many = _chains(len(cases), batch, len(axes[-1])) >= 2 * -(-len(cases) // batch)
+        warm_start = "chain" if runner == "threads" and many else "nominal"
     nominal_row = family.row()
     columns_of = [family.names().index(n) for n in names]
     key = sweep_key(family, names, axes, batch, warm_start, solver, runner)
