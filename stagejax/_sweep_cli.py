@@ -104,7 +104,7 @@ def add_sweep_subparser(subparsers) -> argparse.ArgumentParser:
         default="auto",
         help="nominal: every case from the nominal optimum; chain (threads runner): along each grid line "
         "of a batch from the neighbour's optimum; guess: from the nominal guess; auto (default): chain "
-        "with the threads runner, else nominal",
+        "with the threads runner where the batches hold two grid lines or more on average, else nominal",
     )
     p.add_argument("--no-figures", action="store_true", help="write the CSV and NPZ only")
     p.add_argument("--data", type=Path, default=None, help="vehicle data TOML (default: packaged vlm1.toml)")

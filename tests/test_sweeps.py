@@ -288,24 +288,29 @@ def test_batch_equals_loop_of_single_solves(swept, family):
         np.testing.assert_allclose(np.asarray(r.z), result.z[i], rtol=0, atol=1e-8)
 
 
+def _threads_sweep(out, warm_start):
+    """The swept grid again with the threads runner on two threads, from `warm_start`."""
+    return sweep_vlm1(
+        SCENARIO,
+        GRID,
+        segments=SEGMENTS,
+        batch=BATCH,
+        out=out,
+        progress=False,
+        figures=False,
+        runner="threads",
+        workers=2,
+        warm_start=warm_start,
+    )
+
+
 @pytest.mark.slow
 def test_threads_runner_gives_the_vmapped_table(swept, tmp_path):
     # The single-case program (the nominal solve's) on two threads, each taking the next case when its
     # last is done: the same cases as the vmapped batch, to round-off (flat and nested loops, batched and
     # single arithmetic), and the same cycles.
     _, result = swept
-    threads = sweep_vlm1(
-        SCENARIO,
-        GRID,
-        segments=SEGMENTS,
-        batch=BATCH,
-        out=tmp_path,
-        progress=False,
-        figures=False,
-        runner="threads",
-        workers=2,
-        warm_start="nominal",
-    )
+    threads = _threads_sweep(tmp_path, "nominal")
     assert threads.runner == "threads" and result.runner == "vmap"
     assert threads.key != result.key  # the runners' batches are never mixed on a resume
     assert threads.cases_solved == result.cases_solved == len(result.values)
@@ -326,17 +331,7 @@ def test_chained_warm_starts_agree_with_the_nominal_ones(swept, tmp_path):
     # optimum, as in the vmapped table, so it is that case to round-off; the second is the same optimum to
     # the solver's tolerance (eps_Q = 1e-8), reached in no more cycles.
     _, result = swept
-    chained = sweep_vlm1(
-        SCENARIO,
-        GRID,
-        segments=SEGMENTS,
-        batch=BATCH,
-        out=tmp_path,
-        progress=False,
-        figures=False,
-        workers=2,
-        warm_start="chain",
-    )
+    chained = _threads_sweep(tmp_path, "chain")
     assert chained.runner == "threads" and chained.key != result.key
     assert np.all(chained.status_codes == 0), chained.status_codes
     first = np.arange(0, len(result.values), len(GRID["ms02"]))

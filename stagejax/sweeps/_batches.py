@@ -101,10 +101,10 @@ class CaseQueue:
         return out
 
     def submit(self, b: int, rows, lines=None) -> None:
-        """Queue the cases `rows` of batch b; `lines[k]` is the grid line of case k (a chain shares one)."""
+        """Queue the cases `rows` of batch b; `lines[k]` is the grid line of case k (a chain shares one;
+        without `chained` or `lines` every case is a task of its own)."""
         if not self._chained or lines is None:
-            self._pending[b] = [self._pool.submit(self._solve, [row]) for row in rows]
-            return
+            lines = range(len(rows))
         cuts = [k for k in range(1, len(rows)) if lines[k] != lines[k - 1]]
         self._pending[b] = [
             self._pool.submit(self._solve, rows[lo:hi])

@@ -158,10 +158,16 @@ def sweep_key(family: AbstractFamily, names, axes, batch, warm_start, solver: ES
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def _lines(first: int, size: int, line: int) -> list[int]:
+    """The grid line of each of the cases first, ..., first + size - 1, `line` cases to a line (the last
+    name varies fastest): the cases of a batch that chain share one (`CaseQueue`)."""
+    return (np.arange(first, first + size) // line).tolist()
+
+
 def _chains(n_cases: int, batch: int, line: int) -> int:
-    """The number of chained tasks of a sweep: per batch, the grid lines (of `line` cases) it touches."""
-    index = np.arange(n_cases)
-    return len(set(zip((index // batch).tolist(), (index // line).tolist(), strict=True)))
+    """The number of chained tasks of a sweep: per batch, the grid lines it touches."""
+    starts = range(0, n_cases, batch)
+    return sum(len(set(_lines(first, min(batch, n_cases - first), line))) for first in starts)
 
 
 def resolve_runner(runner: str, shard: bool = True) -> str:
@@ -418,10 +424,9 @@ def sweep(
                             chained=isinstance(warm_start, str) and warm_start == "chain",
                         )
                         for later in mine:
-                            first = later * batch
-                            # A chain: consecutive cases of the batch that differ only in the last name.
-                            lines = (np.arange(first, first + store.size(later)) // len(axes[-1])).tolist()
-                            queue.submit(later, batch_rows(later)[1][: store.size(later)], lines)
+                            size = store.size(later)
+                            lines = _lines(later * batch, size, len(axes[-1]))
+                            queue.submit(later, batch_rows(later)[1][:size], lines)
                     arrays = queue.collect(b)
                 finish(b, rows, arrays)
         finally:
