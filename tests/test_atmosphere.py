@@ -178,6 +178,23 @@ def test_vmap_equals_loop_and_shapes_are_kept():
     assert us1976(11000.0).pressure.shape == ()
 
 
+def test_loop_free_search_and_interpolation_equal_the_defaults():
+    # The layer search and the Table 8 interpolation compare with every entry instead of bisecting (no
+    # loop in the compiled dynamics); they must give numpy's indices and jnp.interp's values exactly, at
+    # the entries themselves, between them and beyond both ends (and NaN where the altitude is NaN).
+    base = jnp.asarray(atmosphere._LAYER_BASE)[1:]
+    xp, fp = jnp.asarray(atmosphere._MOLAR_RATIO_Z), jnp.asarray(atmosphere._MOLAR_RATIO)
+    rng = np.random.default_rng(3)
+    h = np.concatenate([np.asarray(base), np.asarray(base) - 1e-9, rng.uniform(-6000.0, 90000.0, 200)])
+    z = np.concatenate([np.asarray(xp), np.asarray(xp) + 1e-7, rng.uniform(79000.0, 87000.0, 200)])
+    np.testing.assert_array_equal(
+        np.asarray(atmosphere._search(base, jnp.asarray(h))), np.searchsorted(np.asarray(base), h, "right")
+    )
+    ours = np.asarray(atmosphere._interp(jnp.asarray(z), xp, fp))
+    np.testing.assert_array_equal(ours, np.asarray(jnp.interp(jnp.asarray(z), xp, fp)))
+    assert np.isnan(float(atmosphere._interp(jnp.asarray(np.nan), xp, fp)))
+
+
 def test_jit_matches_eager_and_traces_once():
     traced = eqx.debug.assert_max_traces(us1976, max_traces=1)
     jitted = jax.jit(traced)

@@ -104,11 +104,27 @@ def geopotential_altitude(z: ArrayLike) -> Array:
     return R0 * z / (R0 + z)
 
 
+def _search(table: Array, x: Array) -> Array:
+    """`jnp.searchsorted(table, x, side="right")` for a short table, by comparing x with every entry.
+
+    The same indices as JAX's default search, a loop of bisection steps: a loop in every evaluation of
+    the dynamics costs more to compile than a few comparisons cost to run.
+    """
+    return jnp.searchsorted(table, x, side="right", method="compare_all")
+
+
+def _interp(x: Array, xp: Array, fp: Array) -> Array:
+    """`jnp.interp(x, xp, fp)` (held constant beyond the ends) for a short table, searched by `_search`."""
+    i = jnp.clip(_search(xp, x), 1, xp.shape[0] - 1)
+    f = fp[i - 1] + (x - xp[i - 1]) / (xp[i] - xp[i - 1]) * (fp[i] - fp[i - 1])
+    return jnp.where(x < xp[0], fp[0], jnp.where(x > xp[-1], fp[-1], f))
+
+
 def _lower(z: Array) -> tuple[Array, Array, Array]:
     """Kinetic temperature, log-pressure and molecular-scale temperature for -5 km <= z <= 86 km."""
     h = geopotential_altitude(z)
     base = jnp.asarray(_LAYER_BASE)
-    layer = jnp.searchsorted(base[1:], h, side="right")
+    layer = _search(base[1:], h)
     lapse = jnp.asarray(_LAYER_GRADIENT)[layer]
     t_base = jnp.asarray(_BASE_TEMPERATURE[:-1])[layer]
     dh = h - base[layer]
@@ -122,7 +138,7 @@ def _lower(z: Array) -> tuple[Array, Array, Array]:
         -_HYDROSTATIC * dh / t_base,  # eq. 33b
         -(_HYDROSTATIC / safe_lapse) * jnp.log(safe_ratio),  # eq. 33a
     )
-    ratio = jnp.interp(z, jnp.asarray(_MOLAR_RATIO_Z), jnp.asarray(_MOLAR_RATIO))
+    ratio = _interp(z, jnp.asarray(_MOLAR_RATIO_Z), jnp.asarray(_MOLAR_RATIO))
     return t_m * ratio, log_p, t_m
 
 
