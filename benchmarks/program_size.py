@@ -3,8 +3,9 @@
 Each piece of the ESGRA solve of a VLM-1 case (the objective, the constraints, the Jacobian and its parts,
 the Jacobian with the Gram factorisation) is lowered and compiled on its own, as a jitted function of the
 slack-augmented variable z, with stagejax's compiler options; then the whole solve. Printed per piece:
-trace-and-lower seconds, XLA compile seconds, the number of fusions (each one a kernel that LLVM compiles)
-and of instructions in the optimised HLO. The whole solve's fusions exceed the sum of its pieces by the
+trace-and-lower seconds, XLA compile seconds, the number of fusions (each one a kernel that LLVM compiles),
+of while loops (each a thunk of its own, with its body and condition) and of instructions in the optimised
+HLO. The whole solve's fusions exceed the sum of its pieces by the
 solver's own loop logic (the gradient phase, the restoration, the step rule). No cache is read or
 written: every number is a fresh compile.
 
@@ -23,9 +24,11 @@ sys.path.insert(0, os.path.dirname(__file__))
 from vlm1_solve import _run, pin_cpus  # noqa: E402
 
 
-def _counts(compiled) -> tuple[int, int]:
+def _counts(compiled) -> tuple[int, int, int]:
     text = compiled.as_text()
-    return len(re.findall(r" fusion\(", text)), len(re.findall(r"\n\s+(?:ROOT )?%\S+ = ", text))
+    fusions = len(re.findall(r" fusion\(", text))
+    loops = len(re.findall(r" while\(", text))
+    return fusions, loops, len(re.findall(r"\n\s+(?:ROOT )?%\S+ = ", text))
 
 
 def main() -> None:
@@ -75,14 +78,20 @@ def main() -> None:
         f"VLM-1 scenario {args.scenario}, {args.transcription}, {args.segments} segments: n = {n}, "
         f"m_e = {me}, m_i = {mi}"
     )
-    print(f"{'piece':34s} {'lower [s]':>9s} {'compile [s]':>11s} {'fusions':>8s} {'instructions':>12s}")
+    print(
+        f"{'piece':34s} {'lower [s]':>9s} {'compile [s]':>11s} {'fusions':>8s} {'loops':>6s} "
+        f"{'instructions':>12s}"
+    )
 
     def report(name, lowered, t0):
         t1 = time.perf_counter()
         compiled = lowered.compile(compiler_options=compiler_options())
         t2 = time.perf_counter()
-        fusions, instructions = _counts(compiled)
-        print(f"{name:34s} {t1 - t0:9.2f} {t2 - t1:11.2f} {fusions:8d} {instructions:12d}", flush=True)
+        fusions, loops, instructions = _counts(compiled)
+        print(
+            f"{name:34s} {t1 - t0:9.2f} {t2 - t1:11.2f} {fusions:8d} {loops:6d} {instructions:12d}",
+            flush=True,
+        )
 
     for name, fun in pieces.items():
         t0 = time.perf_counter()
