@@ -5,9 +5,8 @@ the Jacobian with the Gram factorisation) is lowered and compiled on its own, as
 slack-augmented variable z, with stagejax's compiler options; then the whole solve. Printed per piece:
 trace-and-lower seconds, XLA compile seconds, the number of fusions (each one a kernel that LLVM compiles),
 of while loops (each a thunk of its own, with its body and condition) and of instructions in the optimised
-HLO. The whole solve's fusions exceed the sum of its pieces by the
-solver's own loop logic (the gradient phase, the restoration, the step rule). No cache is read or
-written: every number is a fresh compile.
+HLO. The whole solve's fusions exceed the sum of its pieces by the solver's own loop logic (the gradient
+phase, the restoration, the step rule). No cache is read or written: every number is a fresh compile.
 
 Run:  python benchmarks/program_size.py [--scenario 1] [--transcription collocation] [--segments 20]
 """

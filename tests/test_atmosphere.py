@@ -188,7 +188,8 @@ def test_loop_free_search_and_interpolation_equal_the_defaults():
     h = np.concatenate([np.asarray(base), np.asarray(base) - 1e-9, rng.uniform(-6000.0, 90000.0, 200)])
     z = np.concatenate([np.asarray(xp), np.asarray(xp) + 1e-7, rng.uniform(79000.0, 87000.0, 200)])
     np.testing.assert_array_equal(
-        np.asarray(atmosphere._search(base, jnp.asarray(h))), np.searchsorted(np.asarray(base), h, "right")
+        np.asarray(atmosphere.table_index(base, jnp.asarray(h))),
+        np.searchsorted(np.asarray(base), h, "right"),
     )
     ours = np.asarray(atmosphere._interp(jnp.asarray(z), xp, fp))
     np.testing.assert_array_equal(ours, np.asarray(jnp.interp(jnp.asarray(z), xp, fp)))

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from .atmosphere import table_index
 from .earth import Earth
 
 
@@ -139,9 +140,7 @@ def monotone_cubic(x: ArrayLike, xp: Array, fp: Array) -> Array:
     slope = jnp.concatenate([zero, inner, zero])
 
     xc = jnp.clip(jnp.asarray(x, dtype=h.dtype), xp[0], xp[-1])
-    # Comparisons with every node instead of JAX's default bisection loop: a CA(Mach) table is short, and
-    # a loop in every evaluation of the dynamics costs more to compile than the comparisons cost to run.
-    k = jnp.clip(jnp.searchsorted(xp, xc, side="right", method="compare_all") - 1, 0, xp.shape[0] - 2)
+    k = jnp.clip(table_index(xp, xc) - 1, 0, xp.shape[0] - 2)
     t = (xc - xp[k]) / h[k]
     one_minus = 1.0 - t
     return (

@@ -104,18 +104,19 @@ def geopotential_altitude(z: ArrayLike) -> Array:
     return R0 * z / (R0 + z)
 
 
-def _search(table: Array, x: Array) -> Array:
+def table_index(table: Array, x: Array) -> Array:
     """`jnp.searchsorted(table, x, side="right")` for a short table, by comparing x with every entry.
 
     The same indices as JAX's default search, a loop of bisection steps: a loop in every evaluation of
-    the dynamics costs more to compile than a few comparisons cost to run.
+    the dynamics costs more to compile than a few comparisons cost to run. (Also the CA(Mach) search of
+    `aero.monotone_cubic`.)
     """
     return jnp.searchsorted(table, x, side="right", method="compare_all")
 
 
 def _interp(x: Array, xp: Array, fp: Array) -> Array:
-    """`jnp.interp(x, xp, fp)` (held constant beyond the ends) for a short table, searched by `_search`."""
-    i = jnp.clip(_search(xp, x), 1, xp.shape[0] - 1)
+    """`jnp.interp(x, xp, fp)` (constant beyond the ends) for a short table, searched by `table_index`."""
+    i = jnp.clip(table_index(xp, x), 1, xp.shape[0] - 1)
     f = fp[i - 1] + (x - xp[i - 1]) / (xp[i] - xp[i - 1]) * (fp[i] - fp[i - 1])
     return jnp.where(x < xp[0], fp[0], jnp.where(x > xp[-1], fp[-1], f))
 
@@ -124,7 +125,7 @@ def _lower(z: Array) -> tuple[Array, Array, Array]:
     """Kinetic temperature, log-pressure and molecular-scale temperature for -5 km <= z <= 86 km."""
     h = geopotential_altitude(z)
     base = jnp.asarray(_LAYER_BASE)
-    layer = _search(base[1:], h)
+    layer = table_index(base[1:], h)
     lapse = jnp.asarray(_LAYER_GRADIENT)[layer]
     t_base = jnp.asarray(_BASE_TEMPERATURE[:-1])[layer]
     dh = h - base[layer]
