@@ -4,6 +4,7 @@ simulation and scipy's DOP853, and `simulate` re-flying a brachistochrone optimu
 """
 
 import math
+from typing import ClassVar
 
 import diffrax
 import equinox as eqx
@@ -16,7 +17,17 @@ from helpers.brachistochrone import Brachistochrone, brachistochrone_problem
 from scipy.integrate import solve_ivp
 
 from stagejax import simulate
-from stagejax.problem import Constant, Free, GravityTurn, Linear, Parameter, Phase, Problem, simulate_phases
+from stagejax.problem import (
+    AbstractControlLaw,
+    Constant,
+    Free,
+    GravityTurn,
+    Linear,
+    Parameter,
+    Phase,
+    Problem,
+    simulate_phases,
+)
 from stagejax.scenarios.vlm1 import vlm1_problem
 from stagejax.transcription import HermiteSimpson, MultipleShooting, transcribe
 
@@ -278,3 +289,91 @@ def test_a_guess_that_does_not_integrate_is_reported():
     # The same limit reaches the re-simulation as its `integrated` flags.
     hist, ok = simulate_phases(problem, [10.0], [[np.zeros(1)]], {}, problem.x0, (np.linspace(0, 1, 3),))
     assert not bool(np.asarray(ok)[0])
+
+
+# -- control laws evaluated by group --------------------------------------------------------------
+
+
+class _Gain(AbstractControlLaw):
+    """A law of the user's own with data (an array) and no `for_value`: u = gain * x[0] + params[0]."""
+
+    nodal: ClassVar[bool] = False
+    gain: jax.Array
+
+    def num_params(self, nodes):
+        return 1
+
+    def initial_params(self, nodes):
+        return np.zeros(1)
+
+    def param_bounds(self, nodes):
+        return np.full(1, -np.inf), np.full(1, np.inf)
+
+    def columns(self, nodes, start, end):
+        return np.arange(1)
+
+    def value(self, params, tau, t, x, p):
+        return self.gain * x[0] + params[0]
+
+
+def _mixed_problem():
+    # Four phases, two controls: laws alike in structure but with other guesses, bounds and data, and Free
+    # laws on meshes of different sizes (their parameters differ in shape, so they do not share).
+    dyn = Brachistochrone()
+    angle = lambda t, x, p: 0.1 * x[2] + p["g"]  # noqa: E731
+    phases = (
+        Phase("a", dyn, (Constant(0.3, lower=-1.0), Linear(0.1, 0.2)), duration=1.0),
+        Phase("b", dyn, (Linear(0.5, 0.7, upper=3.0), _Gain(jnp.asarray(2.0))), duration=1.0),
+        Phase("c", dyn, (GravityTurn(angle=angle), Constant(-0.2)), duration=1.0),
+        Phase("d", dyn, (Free(guess=0.4), _Gain(jnp.asarray(-3.0))), duration=1.0),
+    )
+    return Problem(
+        phases=phases,
+        state_names=("x", "y", "v"),
+        control_names=("u", "w"),
+        x0=jnp.array([0.0, 10.0, 0.0]),
+        objective=lambda b: b.t_end[-1],
+        parameters=(Parameter("g", 9.8, free=False),),
+    )
+
+
+def test_grouped_control_laws_equal_each_law_on_its_own():
+    from stagejax.problem._controls import control_groups, controls_at_points, controls_of_phase
+
+    problem = _mixed_problem()
+    rng = np.random.default_rng(3)
+    law_params = [
+        [np.asarray(rng.normal(size=law.num_params(k)), dtype=float) for law in ph.controls]
+        for ph, k in zip(problem.phases, (5, 5, 5, 7), strict=True)
+    ]
+    sizes = (3, 6, 1, 4)  # unequal point counts: the members are padded inside the group's call
+    taus = [np.sort(rng.uniform(size=k)) for k in sizes]
+    ts = [rng.uniform(size=k) for k in sizes]
+    xs = [rng.normal(size=(k, 3)) for k in sizes]
+    p = {"g": 0.5}
+    groups = control_groups(problem, law_params)
+    # Constant (a, c), Linear (a, b), the gravity turn, the Free law, and _Gain twice: its data are
+    # arrays, stacked in one group.
+    assert sorted(sorted(g) for g in groups) == [
+        [(0, 0), (2, 1)],
+        [(0, 1), (1, 0)],
+        [(1, 1), (3, 1)],
+        [(2, 0)],
+        [(3, 0)],
+    ]
+    us = eqx.filter_jit(controls_at_points)(problem, law_params, taus, ts, xs, p)
+    at_phase = jax.jit(lambda i, tau, t, x: controls_of_phase(problem, law_params, p)(i, tau, t, x))
+    for i, ph in enumerate(problem.phases):
+        want = np.array(
+            [
+                [
+                    float(law.value(jnp.asarray(law_params[i][c]), taus[i][k], ts[i][k], xs[i][k], p))
+                    for c, law in enumerate(ph.controls)
+                ]
+                for k in range(sizes[i])
+            ]
+        )
+        np.testing.assert_allclose(np.asarray(us[i]), want, rtol=1e-14, atol=1e-14)
+        for k in range(sizes[i]):
+            got = np.asarray(at_phase(i, taus[i][k], ts[i][k], xs[i][k]))
+            np.testing.assert_allclose(got, want[k], rtol=1e-14, atol=1e-14)

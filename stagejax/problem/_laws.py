@@ -12,6 +12,7 @@ the Gram structure's global columns from these, and bounds nodal values by the p
 from __future__ import annotations
 
 import abc
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import ClassVar
@@ -67,6 +68,15 @@ class AbstractControlLaw(eqx.Module):
         """Parameters changed so that the law starts at `value` (used to make a guess continuous)."""
         return params
 
+    def for_value(self) -> AbstractControlLaw:
+        """The law as `value` sees it: the fields that only the host reads (guesses, bounds) at fixed values.
+
+        Channels whose laws agree in this form share one traced evaluation (`problem._controls`). The
+        default, the law itself, is always correct; a law overrides it to let channels that differ only
+        in their guesses or bounds share.
+        """
+        return self
+
     def with_end(self, params: np.ndarray, value: float) -> np.ndarray:
         """Parameters changed so that the law ends at `value` (used to make a guess continuous)."""
         return params
@@ -105,6 +115,9 @@ class Constant(AbstractControlLaw):
     def value(self, params, tau, t, x, p):
         return params[0] + 0.0 * jnp.asarray(tau)
 
+    def for_value(self):
+        return dataclasses.replace(self, guess=0.0, lower=-math.inf, upper=math.inf)
+
     def with_start(self, params, value):
         return np.array([value], dtype=float)
 
@@ -140,6 +153,9 @@ class Linear(AbstractControlLaw):
 
     def value(self, params, tau, t, x, p):
         return params[0] + (params[1] - params[0]) * tau
+
+    def for_value(self):
+        return dataclasses.replace(self, start=0.0, end=0.0, lower=-math.inf, upper=math.inf)
 
     def with_start(self, params, value):
         return np.array([value, params[1]], dtype=float)
@@ -217,6 +233,9 @@ class Free(AbstractControlLaw):
     def value(self, params, tau, t, x, p):
         grid = jnp.linspace(0.0, 1.0, params.shape[0])
         return jnp.interp(tau, grid, params)
+
+    def for_value(self):
+        return dataclasses.replace(self, guess=0.0, lower=-math.inf, upper=math.inf)
 
     def with_start(self, params, value):
         out = np.array(params, dtype=float)

@@ -353,33 +353,65 @@ def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
     """
     out: list = [None] * len(problem.phases)
     for group in groups:
-        stacked = stacked_dynamics(problem, group)
-        sizes = [points[0][i].shape[0] for i in group]
-        which = jnp.asarray(np.repeat(np.arange(len(group)), sizes))
-
-        def one(j, *point, stacked=stacked):
-            return fn(member_dynamics(stacked, j), *point)
-
-        values = jax.vmap(one)(which, *[jnp.concatenate([arg[i] for i in group]) for arg in points])
-        cuts = np.cumsum(sizes)[:-1]
-        pieces = jax.tree.map(lambda v, cuts=cuts: jnp.split(v, cuts), values)
-        for k, i in enumerate(group):
-            out[i] = jax.tree.map(lambda _, v, k=k: v[k], values, pieces)
+        members = [problem.phases[i].dynamics for i in group]
+        values = map_members(fn, members, *[[arg[i] for i in group] for arg in points])
+        for i, v in zip(group, values, strict=True):
+            out[i] = v
     return out
+
+
+def map_members(fn, members: list, *points) -> list:
+    """`fn(member, *point)` at the points of every member of a group, in one call.
+
+    An outer vmap runs over the members, whose array leaves are stacked (so each member's data enter as
+    a batch, not gathered point by point), an inner one over each member's points; members with fewer
+    points than the most are padded with repeats of their last point, and the padding is cut off.
+
+    Arguments:
+        fn: a function of one member and of one point's arrays.
+        members: PyTrees of one structure (equal `structure_key`).
+        points: per argument of `fn` after the member, a per-member list of (k_g, ...) arrays, k_g >= 1.
+
+    Returns:
+        Per member, the outputs of `fn` at its k_g points (a PyTree with leading axis k_g).
+    """
+    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(m, eqx.is_array) for m in members])
+    static = eqx.filter(members[0], eqx.is_array, inverse=True)
+    sizes = [jnp.shape(a)[0] for a in points[0]]
+    most = max(sizes)
+
+    def padded(a):
+        a = jnp.asarray(a)
+        if a.shape[0] == most:
+            return a
+        return jnp.concatenate([a, jnp.repeat(a[-1:], most - a.shape[0], axis=0)])
+
+    def one(member_arrays, *member_points):
+        member = eqx.combine(member_arrays, static)
+        return jax.vmap(lambda *point: fn(member, *point))(*member_points)
+
+    values = jax.vmap(one)(arrays, *[jnp.stack([padded(a) for a in arg]) for arg in points])
+    return [jax.tree.map(lambda v, g=g, k=k: v[g, :k], values) for g, k in enumerate(sizes)]
 
 
 def _group_phases(phases) -> tuple[tuple[int, ...], ...]:
     groups: dict = {}
     for i, ph in enumerate(phases):
-        leaves, treedef = jax.tree_util.tree_flatten(ph.dynamics)
-        key_leaves = []
-        for leaf in leaves:
-            if eqx.is_array(leaf):
-                key_leaves.append(("array", jnp.shape(leaf), jnp.result_type(leaf)))
-            else:
-                key_leaves.append(("value", leaf if _hashable(leaf) else id(leaf)))
-        groups.setdefault((treedef, tuple(key_leaves)), []).append(i)
+        groups.setdefault(structure_key(ph.dynamics), []).append(i)
     return tuple(tuple(g) for g in groups.values())
+
+
+def structure_key(tree):
+    """A hashable key equal for PyTrees that one trace can serve when their arrays are stacked: the
+    same structure, the same array shapes and dtypes, and equal non-array leaves."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    key_leaves = []
+    for leaf in leaves:
+        if eqx.is_array(leaf):
+            key_leaves.append(("array", jnp.shape(leaf), jnp.result_type(leaf)))
+        else:
+            key_leaves.append(("value", leaf if _hashable(leaf) else id(leaf)))
+    return treedef, tuple(key_leaves)
 
 
 def _hashable(x) -> bool:

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
+from ._controls import controls_at_points, controls_of_phase
 from ._problem import Boundary, Problem
 
 
@@ -22,14 +23,6 @@ class PhaseHistory(eqx.Module):
     t: Array
     x: Array
     u: Array
-
-
-def control_values(problem: Problem, i: int, law_params, tau, t, x, p) -> Array:
-    """Controls (m,) of phase i at normalised time tau, time t and state x."""
-    laws = problem.phases[i].controls
-    if not laws:
-        return jnp.zeros(0)
-    return jnp.stack([law.value(law_params[c], tau, t, x, p) for c, law in enumerate(laws)])
 
 
 # The forward-simulated guess and the re-simulation of an optimum share one compiled program: the same
@@ -158,13 +151,7 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
             return branch(0)(j, t, x, u)
         return lax.switch(jnp.asarray(group_of)[i], [branch(g) for g in range(len(groups))], j, t, x, u)
 
-    def controls(i, s, t, x):
-        if problem.num_controls == 0:
-            return jnp.zeros(0)
-        branches = [
-            lambda s, t, x, k=k: control_values(problem, k, law_params[k], s, t, x, p) for k in range(P)
-        ]
-        return lax.switch(i, branches, s, t, x)
+    controls = controls_of_phase(problem, law_params, p)
 
     def field(s, y, args):
         # Normalised phase time s in [0, 1] and scaled states: one tolerance fits every component and a
@@ -234,9 +221,10 @@ def guess_parameters(problem: Problem, nodes: list[int]):
 
 def make_boundary(problem: Problem, t_start, t_end, x_start, x_end, law_params, p) -> Boundary:
     """The Boundary of a trajectory from its phase-end times and states (controls from the laws)."""
-    phases = range(len(problem.phases))
-    u_start = jnp.stack(
-        [control_values(problem, i, law_params[i], 0.0, t_start[i], x_start[i], p) for i in phases]
-    )
-    u_end = jnp.stack([control_values(problem, i, law_params[i], 1.0, t_end[i], x_end[i], p) for i in phases])
-    return Boundary(t_start, t_end, x_start, x_end, u_start, u_end, p)
+    # The start and end of every phase in one evaluation of the laws: two points per phase.
+    P = len(problem.phases)
+    taus = [jnp.array([0.0, 1.0]) for _ in range(P)]
+    ts = [jnp.stack([t_start[i], t_end[i]]) for i in range(P)]
+    xs = [jnp.stack([x_start[i], x_end[i]]) for i in range(P)]
+    us = jnp.stack(controls_at_points(problem, law_params, taus, ts, xs, p))  # (P, 2, m)
+    return Boundary(t_start, t_end, x_start, x_end, us[:, 0], us[:, 1], p)

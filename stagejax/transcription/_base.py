@@ -12,13 +12,12 @@ from __future__ import annotations
 import abc
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ..problem._controls import controls_at_points
 from ..problem._problem import Problem, at_points_by_group
-from ..problem._simulate import control_values
 from ._grid import Decoded
 from ._path import PathPoints
 
@@ -81,20 +80,13 @@ class AbstractTranscription(eqx.Module):
 
 def state_path_states(problem: Problem, d: Decoded) -> list[tuple[Array, Array, Array]]:
     """Per phase, the times (K,), states (K, n) and controls (K, m) at every one of its K state points."""
-    out = []
-    for i in range(len(problem.phases)):
-        taus = jnp.linspace(0.0, 1.0, d.states[i].shape[0])
-        ts = d.t_start[i] + d.durations[i] * taus
-        us = controls_at(problem, i, d.law_params[i], taus, ts, d.states[i], d.p)
-        out.append((ts, d.states[i], us))
-    return out
+    P = len(problem.phases)
+    taus = [jnp.linspace(0.0, 1.0, d.states[i].shape[0]) for i in range(P)]
+    ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
+    us = controls_at_points(problem, d.law_params, taus, ts, d.states, d.p)
+    return [(ts[i], d.states[i], us[i]) for i in range(P)]
 
 
 def eval_dynamics(problem: Problem, groups, ts: list, xs: list, us: list, p: dict) -> list:
     """Dynamics at many points of every phase: per phase, times (k,), states (k, n), controls (k, m)."""
     return at_points_by_group(problem, groups, lambda dyn, t, x, u: dyn(t, x, u, p), ts, xs, us)
-
-
-def controls_at(problem: Problem, i: int, law_params, taus, ts, xs, p) -> Array:
-    """Controls (k, m) of phase i at normalised times taus, times ts and states xs."""
-    return jax.vmap(lambda tau, t, x: control_values(problem, i, law_params, tau, t, x, p))(taus, ts, xs)

@@ -12,7 +12,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._base import AbstractTranscription, controls_at, eval_dynamics, state_path_states
+from ..problem._controls import controls_at_points
+from ._base import AbstractTranscription, eval_dynamics, state_path_states
 from ._path import PathPoints
 
 
@@ -45,7 +46,7 @@ class HermiteSimpson(AbstractTranscription):
         h = [d.durations[i] / segs[i] for i in range(P)]
         taus = [jnp.linspace(0.0, 1.0, X[i].shape[0]) for i in range(P)]
         ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
-        us = [controls_at(problem, i, d.law_params[i], taus[i], ts[i], X[i], d.p) for i in range(P)]
+        us = controls_at_points(problem, d.law_params, taus, ts, X, d.p)
         F = eval_dynamics(problem, groups, ts, X, us, d.p)
         if not self.compressed:
             out = []
@@ -59,7 +60,7 @@ class HermiteSimpson(AbstractTranscription):
         xm = [0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:]) for i in range(P)]
         tau_m = [0.5 * (taus[i][:-1] + taus[i][1:]) for i in range(P)]
         t_m = [d.t_start[i] + d.durations[i] * tau_m[i] for i in range(P)]
-        u_m = [controls_at(problem, i, d.law_params[i], tau_m[i], t_m[i], xm[i], d.p) for i in range(P)]
+        u_m = controls_at_points(problem, d.law_params, tau_m, t_m, xm, d.p)
         Fm = eval_dynamics(problem, groups, t_m, xm, u_m, d.p)
         return [
             (X[i][1:] - X[i][:-1] - h[i] / 6.0 * (F[i][:-1] + 4.0 * Fm[i] + F[i][1:])) / scale
@@ -87,16 +88,16 @@ class HermiteSimpson(AbstractTranscription):
         h = [d.durations[i] / (X[i].shape[0] - 1) for i in range(P)]
         taus = [jnp.linspace(0.0, 1.0, X[i].shape[0]) for i in range(P)]
         ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
-        us = [controls_at(problem, i, d.law_params[i], taus[i], ts[i], X[i], d.p) for i in range(P)]
+        us = controls_at_points(problem, d.law_params, taus, ts, X, d.p)
         F = eval_dynamics(problem, groups, ts, X, us, d.p)
-        out = []
-        for i in range(P):
-            xm = 0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:])
-            tau_m = 0.5 * (taus[i][:-1] + taus[i][1:])
-            t_m = d.t_start[i] + d.durations[i] * tau_m
-            u_m = controls_at(problem, i, d.law_params[i], tau_m, t_m, xm, d.p)
-            out.append(tuple(_interleave(a, b) for a, b in ((ts[i], t_m), (X[i], xm), (us[i], u_m))))
-        return out
+        xm = [0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:]) for i in range(P)]
+        tau_m = [0.5 * (taus[i][:-1] + taus[i][1:]) for i in range(P)]
+        t_m = [d.t_start[i] + d.durations[i] * tau_m[i] for i in range(P)]
+        u_m = controls_at_points(problem, d.law_params, tau_m, t_m, xm, d.p)
+        return [
+            tuple(_interleave(a, b) for a, b in ((ts[i], t_m[i]), (X[i], xm[i]), (us[i], u_m[i])))
+            for i in range(P)
+        ]
 
 
 def _interleave(nodes, mids):

@@ -12,7 +12,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._base import AbstractTranscription, controls_at, eval_dynamics, state_path_states
+from ..problem._controls import controls_at_points
+from ._base import AbstractTranscription, eval_dynamics, state_path_states
 from ._path import PathPoints
 
 
@@ -75,18 +76,17 @@ class MultipleShooting(AbstractTranscription):
             return state_path_states(problem, d)
         S = self.substeps
         steps = self._integrate(problem, groups, d, every_step=True)  # per phase (S, segments, n)
-        out = []
+        taus, ts, xs = [], [], []
         for i in range(len(problem.phases)):
             X = d.states[i]
             segs = X.shape[0] - 1
             inside = jnp.swapaxes(steps[i][: S - 1], 0, 1) * problem.state_scale  # (segments, S - 1, n)
-            xs = jnp.concatenate(
-                [jnp.concatenate([X[:-1, None], inside], axis=1).reshape(-1, X.shape[1]), X[-1:]]
-            )
-            taus = jnp.linspace(0.0, 1.0, segs * S + 1)
-            ts = d.t_start[i] + d.durations[i] * taus
-            out.append((ts, xs, controls_at(problem, i, d.law_params[i], taus, ts, xs, d.p)))
-        return out
+            steps_and_nodes = jnp.concatenate([X[:-1, None], inside], axis=1).reshape(-1, X.shape[1])
+            xs.append(jnp.concatenate([steps_and_nodes, X[-1:]]))
+            taus.append(jnp.linspace(0.0, 1.0, segs * S + 1))
+            ts.append(d.t_start[i] + d.durations[i] * taus[-1])
+        us = controls_at_points(problem, d.law_params, taus, ts, xs, d.p)
+        return list(zip(ts, xs, us, strict=True))
 
     def defects(self, problem, groups, d):
         ends = self._integrate(problem, groups, d, every_step=False)
@@ -112,7 +112,7 @@ class MultipleShooting(AbstractTranscription):
             xs = jnp.split(y * scale, sizes)
             taus = [tau0[i] + s / segs[i] for i in range(P)]
             ts = [t0[i] + h[i] * s for i in range(P)]
-            us = [controls_at(problem, i, d.law_params[i], taus[i], ts[i], xs[i], d.p) for i in range(P)]
+            us = controls_at_points(problem, d.law_params, taus, ts, xs, d.p)
             F = eval_dynamics(problem, groups, ts, xs, us, d.p)
             return jnp.concatenate([h[i] * F[i] for i in range(P)]) / scale
 

@@ -22,8 +22,9 @@ from jax import Array
 from .._cache import memoized
 from .._checks import clipped_law_params
 from ..nlp._gram import GramStructure
+from ..problem._controls import controls_at_points
 from ..problem._problem import Boundary, Problem, control_links, fixed_point_guess, phase_groups
-from ..problem._simulate import MAX_STEPS, PhaseHistory, control_values, guess_parameters, simulate_phases
+from ..problem._simulate import MAX_STEPS, PhaseHistory, guess_parameters, simulate_phases
 from ._base import AbstractTranscription
 from ._colouring import ColoredJacobian, band_structure, color_pattern, row_patterns
 from ._grid import Decoded, Grid, Layout, boundary_of, decision_bounds, decode, encode, grid
@@ -291,14 +292,11 @@ class TranscribedProblem(eqx.Module):
         """The trajectory (times, states, controls per phase) in physical units."""
         prob = self.problem
         d = self.decode(z)
-        phases = []
-        for i, ph in enumerate(prob.phases):
-            taus = jnp.asarray(self.method.point_taus(self.layout.segments[i]))
-            ts = d.t_start[i] + d.durations[i] * taus
-            us = jax.vmap(lambda tau, t, x, i=i: control_values(prob, i, d.law_params[i], tau, t, x, d.p))(
-                taus, ts, d.states[i]
-            )
-            phases.append(PhaseTrajectory(ph.name, ts, d.states[i], us))
+        P = len(prob.phases)
+        taus = [jnp.asarray(self.method.point_taus(self.layout.segments[i])) for i in range(P)]
+        ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
+        us = controls_at_points(prob, d.law_params, taus, ts, d.states, d.p)
+        phases = [PhaseTrajectory(ph.name, ts[i], d.states[i], us[i]) for i, ph in enumerate(prob.phases)]
         return Trajectory(tuple(phases), d.durations, d.p, d.law_params)
 
     def guess(self, passes: int = 6, start=None) -> Array:
