@@ -265,6 +265,16 @@ def test_bad_structure_raises_value_error():
         minimize(wrong, jnp.ones(2))
 
 
+def test_declared_sizes_give_the_same_solve():
+    # NLP.sizes spares minimize its shape evaluation of eq and ineq; the solve is the same program.
+    nlp, x0 = _nlp(problem("HS71"))
+    me, mi = jax.eval_shape(nlp.eq, x0).shape[0], jax.eval_shape(nlp.ineq, x0).shape[0]
+    found = minimize(nlp, x0, SOLVER)
+    given = minimize(dataclasses.replace(nlp, sizes=(me, mi)), x0, SOLVER)
+    np.testing.assert_array_equal(np.asarray(given.x), np.asarray(found.x))
+    assert int(given.iterations) == int(found.iterations)
+
+
 # ------------------------------------------------------------------------------------- options, jac
 
 

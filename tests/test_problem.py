@@ -162,6 +162,9 @@ def test_vlm1_nlp_sizes(scenario, transcription, points, defect_rows):
     assert tp.num_eq == num_eq
     assert tp.num_ineq == 2  # Eq. 22: burnt <= loaded propellant at stage-1 and stage-2 burnout
     assert tp.lower.shape == tp.upper.shape == (size,)
+    # The NLP declares its row counts to the solver, and they are its functions' lengths.
+    z = jax.ShapeDtypeStruct((size,), jnp.float64)
+    assert tp.nlp.sizes == (jax.eval_shape(tp.eq, z).shape[0], jax.eval_shape(tp.ineq, z).shape[0])
 
 
 @pytest.fixture(scope="module")

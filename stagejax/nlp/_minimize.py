@@ -60,6 +60,7 @@ def _scaled(nlp: NLP, sc: _Scaling, me: int) -> NLP:
         ineq_jac=jac(nlp.ineq_jac, row_i),
         structure=nlp.structure,
         jac_entries=None if nlp.jac_entries is None else entries,
+        sizes=nlp.sizes,
     )
 
 
@@ -206,8 +207,11 @@ def minimize(
         raise ValueError(f"minimize(x0=...) must be a 1-D array of decision variables, got shape {x0.shape}.")
     n = x0.shape[0]
     _output_shape("objective", nlp.objective, x0, 0)
-    (me,) = _output_shape("eq", nlp.eq, x0, 1)
-    (mi,) = _output_shape("ineq", nlp.ineq, x0, 1)
+    if nlp.sizes is None:
+        (me,) = _output_shape("eq", nlp.eq, x0, 1)
+        (mi,) = _output_shape("ineq", nlp.ineq, x0, 1)
+    else:
+        me, mi = (int(k) for k in nlp.sizes)
     for name in ("lower", "upper"):
         bound = getattr(nlp, name)
         if bound is not None and jnp.shape(bound) != (n,):

@@ -39,6 +39,10 @@ class NLP(eqx.Module):
             and the violation in the NLP's own units; P, Q and the history are the scaled problem's,
             where eps_P and eps_Q apply. None (the default): the NLP is solved as given. (Transcribed
             problems scale themselves through their state scale, `stagejax.minimize_transcribed`.)
+        sizes: optional (m_e, m_i), the lengths of `eq` and `ineq`, when the builder knows them (a
+            transcription does): `minimize` then takes them as given instead of tracing `eq` and `ineq`
+            once more to find them (a shape evaluation of a whole transcription's constraints). They must
+            be right; None (the default) finds them, with clear errors for functions of the wrong shape.
     """
 
     objective: Callable[[Array], Array]
@@ -51,3 +55,4 @@ class NLP(eqx.Module):
     structure: GramStructure | None = None
     jac_entries: Callable[[Array], Callable[[Array, Array], Array]] | None = None
     scale: Array | None = None
+    sizes: tuple[int, int] | None = eqx.field(static=True, default=None)

@@ -232,6 +232,7 @@ class TranscribedProblem(eqx.Module):
             ineq_jac=self.ineq_jac if has_ineq else None,
             structure=self.structure,
             jac_entries=self.jacobian_entries,
+            sizes=(self.num_eq, self.num_ineq),
         )
 
     def automatic_state_scale(self, z0: Array) -> Array:
