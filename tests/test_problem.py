@@ -319,6 +319,28 @@ class _Gain(AbstractControlLaw):
         return self.gain * x[0] + params[0]
 
 
+class _Offset(Constant):
+    """A subclass of a built-in law whose `value` reads its guess: it must not share with other guesses."""
+
+    def value(self, params, tau, t, x, p):
+        return params[0] + self.guess
+
+
+def test_a_subclass_of_a_built_in_law_keeps_its_own_fields():
+    from stagejax.problem._controls import control_groups
+
+    law = _Offset(1.0)
+    assert law.for_value() is law
+    phases = (
+        Phase("a", Brachistochrone(), (_Offset(1.0),), 1.0),
+        Phase("b", Brachistochrone(), (_Offset(2.0),), 1.0),
+    )
+    problem = Problem(
+        phases, ("x", "y", "v"), ("u",), x0=jnp.array([0.0, 10.0, 0.0]), objective=lambda b: b.t_end[-1]
+    )
+    assert len(control_groups(problem, [[np.zeros(1)], [np.zeros(1)]])) == 2
+
+
 def _mixed_problem():
     # Four phases, two controls: laws alike in structure but with other guesses, bounds and data, and Free
     # laws on meshes of different sizes (their parameters differ in shape, so they do not share).

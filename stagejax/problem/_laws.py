@@ -82,6 +82,12 @@ class AbstractControlLaw(eqx.Module):
         return params
 
 
+def _host_fields_fixed(law: AbstractControlLaw, cls: type, **fixed) -> AbstractControlLaw:
+    # A built-in law with its host-only fields at fixed values; a subclass, whose own `value` may read
+    # them, is left as it is.
+    return dataclasses.replace(law, **fixed) if type(law) is cls else law
+
+
 def _every_parameter(law: AbstractControlLaw, nodes: int) -> np.ndarray:
     # A law whose parameters shape the whole phase reads all of them at every time.
     return np.arange(law.num_params(nodes))
@@ -116,7 +122,7 @@ class Constant(AbstractControlLaw):
         return params[0] + 0.0 * jnp.asarray(tau)
 
     def for_value(self):
-        return dataclasses.replace(self, guess=0.0, lower=-math.inf, upper=math.inf)
+        return _host_fields_fixed(self, Constant, guess=0.0, lower=-math.inf, upper=math.inf)
 
     def with_start(self, params, value):
         return np.array([value], dtype=float)
@@ -155,7 +161,7 @@ class Linear(AbstractControlLaw):
         return params[0] + (params[1] - params[0]) * tau
 
     def for_value(self):
-        return dataclasses.replace(self, start=0.0, end=0.0, lower=-math.inf, upper=math.inf)
+        return _host_fields_fixed(self, Linear, start=0.0, end=0.0, lower=-math.inf, upper=math.inf)
 
     def with_start(self, params, value):
         return np.array([value, params[1]], dtype=float)
@@ -235,7 +241,7 @@ class Free(AbstractControlLaw):
         return jnp.interp(tau, grid, params)
 
     def for_value(self):
-        return dataclasses.replace(self, guess=0.0, lower=-math.inf, upper=math.inf)
+        return _host_fields_fixed(self, Free, guess=0.0, lower=-math.inf, upper=math.inf)
 
     def with_start(self, params, value):
         out = np.array(params, dtype=float)
