@@ -9,13 +9,11 @@ of each kind of law instead of one per channel (VLM-1: three instead of fourteen
 
 from __future__ import annotations
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array, lax
+from jax import Array
 
-from ._problem import Problem, map_members, structure_key
+from ._problem import Problem, call_member, map_members, member_at, stack_members, structure_key
 
 
 def control_groups(problem: Problem, law_params) -> tuple[tuple[tuple[int, int], ...], ...]:
@@ -33,18 +31,14 @@ def control_groups(problem: Problem, law_params) -> tuple[tuple[tuple[int, int],
     return tuple(tuple(g) for g in groups.values())
 
 
-def _stacked(problem: Problem, law_params, group):
-    """A function (j, tau, t, x, p) -> value of the group's member j (an index, possibly traced)."""
-    laws = [problem.phases[i].controls[c].for_value() for i, c in group]
-    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(law, eqx.is_array) for law in laws])
-    static = eqx.filter(laws[0], eqx.is_array, inverse=True)
-    params = jnp.stack([jnp.asarray(law_params[i][c]) for i, c in group])
+def _members(problem: Problem, law_params, group) -> list:
+    """The group's (law as `value` sees it, parameters) pairs, one per channel."""
+    return [(problem.phases[i].controls[c].for_value(), jnp.asarray(law_params[i][c])) for i, c in group]
 
-    def member(j, tau, t, x, p):
-        law = eqx.combine(jax.tree.map(lambda a: a[j], arrays), static)
-        return law.value(params[j], tau, t, x, p)
 
-    return member
+def _value(member, tau, t, x, p):
+    law, params = member
+    return law.value(params, tau, t, x, p)
 
 
 def controls_at_points(problem: Problem, law_params, taus: list, ts: list, xs: list, p: dict) -> list[Array]:
@@ -60,9 +54,9 @@ def controls_at_points(problem: Problem, law_params, taus: list, ts: list, xs: l
     """
     values: dict = {}
     for group in control_groups(problem, law_params):
-        laws = [(problem.phases[i].controls[c].for_value(), jnp.asarray(law_params[i][c])) for i, c in group]
+        members = _members(problem, law_params, group)
         points = [[arg[i] for i, _ in group] for arg in (taus, ts, xs)]
-        out = map_members(lambda law, tau, t, x: law[0].value(law[1], tau, t, x, p), laws, *points)
+        out = map_members(lambda member, tau, t, x: _value(member, tau, t, x, p), members, *points)
         values.update(zip(group, out, strict=True))
     return [
         jnp.stack([values[(i, c)] for c in range(len(ph.controls))], axis=-1)
@@ -80,7 +74,8 @@ def controls_of_phase(problem: Problem, law_params, p: dict):
     """
     m = problem.num_controls
     groups = control_groups(problem, law_params)
-    members = [_stacked(problem, law_params, group) for group in groups]
+    stacked = [stack_members(_members(problem, law_params, group)) for group in groups]
+    branches = [lambda j, tau, t, x, s=s: _value(member_at(s, j), tau, t, x, p) for s in stacked]
     P = len(problem.phases)
     per_control = []
     for c in range(m):
@@ -90,18 +85,11 @@ def controls_of_phase(problem: Problem, law_params, p: dict):
             for j, (i, cc) in enumerate(groups[g]):
                 if cc == c:
                     group_of[i], member_of[i] = k, j
-        per_control.append(([members[g] for g in used], group_of, member_of))
+        per_control.append(([branches[g] for g in used], group_of, member_of))
 
     def controls(i, tau, t, x):
         if m == 0:
             return jnp.zeros(0)
-        out = []
-        for branches, group_of, member_of in per_control:
-            j = jnp.asarray(member_of)[i]
-            if len(branches) == 1:
-                out.append(branches[0](j, tau, t, x, p))
-            else:
-                out.append(lax.switch(jnp.asarray(group_of)[i], branches, j, tau, t, x, p))
-        return jnp.stack(out)
+        return jnp.stack([call_member(*control, i, tau, t, x) for control in per_control])
 
     return controls

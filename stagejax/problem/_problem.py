@@ -17,7 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
+from jax import Array, lax
 
 from .._cache import memoized
 from ._laws import AbstractControlLaw, GravityTurn
@@ -326,18 +326,27 @@ def phase_groups(problem: Problem) -> tuple[tuple[int, ...], ...]:
     return _group_phases(problem.phases)
 
 
-def stacked_dynamics(problem: Problem, group) -> tuple:
-    """The dynamics of a group of phases (`phase_groups`) as (stacked arrays, shared static part); member
-    j of the group is `member_dynamics(stacked, j)`."""
-    dyns = [problem.phases[i].dynamics for i in group]
-    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(d, eqx.is_array) for d in dyns])
-    return arrays, eqx.filter(dyns[0], eqx.is_array, inverse=True)
+def stack_members(members: list) -> tuple:
+    """PyTrees of one structure (equal `structure_key`: the dynamics of a phase group, the laws of a
+    control group) as (their array leaves stacked, the first one's static part); member j is
+    `member_at(stacked, j)`."""
+    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(m, eqx.is_array) for m in members])
+    return arrays, eqx.filter(members[0], eqx.is_array, inverse=True)
 
 
-def member_dynamics(stacked: tuple, j):
-    """The dynamics of member j (an index, possibly traced) of a group stacked by `stacked_dynamics`."""
+def member_at(stacked: tuple, j):
+    """Member j (an index, possibly traced) of members stacked by `stack_members`."""
     arrays, static = stacked
     return eqx.combine(jax.tree.map(lambda a: a[j], arrays), static)
+
+
+def call_member(branches: list, group_of: np.ndarray, member_of: np.ndarray, i, *args):
+    """`branches[group_of[i]](member_of[i], *args)` for a possibly traced index i: a switch over the
+    groups, the member index traced (a single group needs no switch)."""
+    j = jnp.asarray(member_of)[i]
+    if len(branches) == 1:
+        return branches[0](j, *args)
+    return lax.switch(jnp.asarray(group_of)[i], branches, j, *args)
 
 
 def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
@@ -375,8 +384,7 @@ def map_members(fn, members: list, *points) -> list:
     Returns:
         Per member, the outputs of `fn` at its k_g points (a PyTree with leading axis k_g).
     """
-    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[eqx.filter(m, eqx.is_array) for m in members])
-    static = eqx.filter(members[0], eqx.is_array, inverse=True)
+    arrays, static = stack_members(members)
     sizes = [jnp.shape(a)[0] for a in points[0]]
     most = max(sizes)
 

@@ -130,7 +130,7 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     """
     import diffrax
 
-    from ._problem import member_dynamics, phase_groups, stacked_dynamics
+    from ._problem import call_member, member_at, phase_groups, stack_members
 
     solver = diffrax.Dopri8() if solver is None else solver
     scale = problem.state_scale
@@ -140,16 +140,11 @@ def integrate_phases(problem, durations, law_params, p, x0, grid, rtol, atol, so
     for g, group in enumerate(groups):
         for j, i in enumerate(group):
             group_of[i], member_of[i] = g, j
-    stacked = [stacked_dynamics(problem, group) for group in groups]
+    stacked = [stack_members([problem.phases[i].dynamics for i in group]) for group in groups]
+    branches = [lambda j, t, x, u, s=s: member_at(s, j)(t, x, u, p) for s in stacked]
 
     def dynamics(i, t, x, u):
-        def branch(g):
-            return lambda j, t, x, u: member_dynamics(stacked[g], j)(t, x, u, p)
-
-        j = jnp.asarray(member_of)[i]
-        if len(groups) == 1:
-            return branch(0)(j, t, x, u)
-        return lax.switch(jnp.asarray(group_of)[i], [branch(g) for g in range(len(groups))], j, t, x, u)
+        return call_member(branches, group_of, member_of, i, t, x, u)
 
     controls = controls_of_phase(problem, law_params, p)
 
@@ -222,9 +217,8 @@ def guess_parameters(problem: Problem, nodes: list[int]):
 def make_boundary(problem: Problem, t_start, t_end, x_start, x_end, law_params, p) -> Boundary:
     """The Boundary of a trajectory from its phase-end times and states (controls from the laws)."""
     # The start and end of every phase in one evaluation of the laws: two points per phase.
-    P = len(problem.phases)
-    taus = [jnp.array([0.0, 1.0]) for _ in range(P)]
-    ts = [jnp.stack([t_start[i], t_end[i]]) for i in range(P)]
-    xs = [jnp.stack([x_start[i], x_end[i]]) for i in range(P)]
+    taus = [jnp.array([0.0, 1.0])] * len(problem.phases)
+    ts = list(jnp.stack([t_start, t_end], axis=1))  # per phase (2,)
+    xs = list(jnp.stack([x_start, x_end], axis=1))  # per phase (2, n)
     us = jnp.stack(controls_at_points(problem, law_params, taus, ts, xs, p))  # (P, 2, m)
     return Boundary(t_start, t_end, x_start, x_end, us[:, 0], us[:, 1], p)

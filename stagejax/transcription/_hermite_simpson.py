@@ -44,10 +44,7 @@ class HermiteSimpson(AbstractTranscription):
         X = d.states
         segs = [(x.shape[0] - 1) if self.compressed else (x.shape[0] - 1) // 2 for x in X]
         h = [d.durations[i] / segs[i] for i in range(P)]
-        taus = [jnp.linspace(0.0, 1.0, X[i].shape[0]) for i in range(P)]
-        ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
-        us = controls_at_points(problem, d.law_params, taus, ts, X, d.p)
-        F = eval_dynamics(problem, groups, ts, X, us, d.p)
+        taus, ts, us, F = _at_state_points(problem, groups, d)
         if not self.compressed:
             out = []
             for i in range(P):
@@ -57,10 +54,7 @@ class HermiteSimpson(AbstractTranscription):
                 hermite = (xm - 0.5 * (x0 + x1) - h[i] / 8.0 * (f0 - f1)) / scale
                 out.append(jnp.concatenate([simpson, hermite], axis=1))
             return out
-        xm = [0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:]) for i in range(P)]
-        tau_m = [0.5 * (taus[i][:-1] + taus[i][1:]) for i in range(P)]
-        t_m = [d.t_start[i] + d.durations[i] * tau_m[i] for i in range(P)]
-        u_m = controls_at_points(problem, d.law_params, tau_m, t_m, xm, d.p)
+        t_m, xm, u_m = _midpoints(problem, d, taus, F)
         Fm = eval_dynamics(problem, groups, t_m, xm, u_m, d.p)
         return [
             (X[i][1:] - X[i][:-1] - h[i] / 6.0 * (F[i][:-1] + 4.0 * Fm[i] + F[i][1:])) / scale
@@ -83,21 +77,34 @@ class HermiteSimpson(AbstractTranscription):
     def path_states(self, problem, groups, d):
         if not self.compressed:
             return state_path_states(problem, d)
-        P = len(problem.phases)
+        taus, ts, us, F = _at_state_points(problem, groups, d)
+        t_m, xm, u_m = _midpoints(problem, d, taus, F)
         X = d.states
-        h = [d.durations[i] / (X[i].shape[0] - 1) for i in range(P)]
-        taus = [jnp.linspace(0.0, 1.0, X[i].shape[0]) for i in range(P)]
-        ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
-        us = controls_at_points(problem, d.law_params, taus, ts, X, d.p)
-        F = eval_dynamics(problem, groups, ts, X, us, d.p)
-        xm = [0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:]) for i in range(P)]
-        tau_m = [0.5 * (taus[i][:-1] + taus[i][1:]) for i in range(P)]
-        t_m = [d.t_start[i] + d.durations[i] * tau_m[i] for i in range(P)]
-        u_m = controls_at_points(problem, d.law_params, tau_m, t_m, xm, d.p)
         return [
             tuple(_interleave(a, b) for a, b in ((ts[i], t_m[i]), (X[i], xm[i]), (us[i], u_m[i])))
-            for i in range(P)
+            for i in range(len(X))
         ]
+
+
+def _at_state_points(problem, groups, d):
+    """Per phase, the normalised times, times, controls and state derivatives at its state points."""
+    P = len(problem.phases)
+    taus = [jnp.linspace(0.0, 1.0, d.states[i].shape[0]) for i in range(P)]
+    ts = [d.t_start[i] + d.durations[i] * taus[i] for i in range(P)]
+    us = controls_at_points(problem, d.law_params, taus, ts, d.states, d.p)
+    return taus, ts, us, eval_dynamics(problem, groups, ts, d.states, us, d.p)
+
+
+def _midpoints(problem, d, taus, F):
+    """Compressed form: per phase, the segment midpoints' times, Hermite-interpolated states (the module
+    docstring's xm) and controls, from the nodes' normalised times and derivatives F."""
+    P = len(problem.phases)
+    X = d.states
+    h = [d.durations[i] / (X[i].shape[0] - 1) for i in range(P)]
+    xm = [0.5 * (X[i][:-1] + X[i][1:]) + h[i] / 8.0 * (F[i][:-1] - F[i][1:]) for i in range(P)]
+    tau_m = [0.5 * (taus[i][:-1] + taus[i][1:]) for i in range(P)]
+    t_m = [d.t_start[i] + d.durations[i] * tau_m[i] for i in range(P)]
+    return t_m, xm, controls_at_points(problem, d.law_params, tau_m, t_m, xm, d.p)
 
 
 def _interleave(nodes, mids):
