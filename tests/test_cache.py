@@ -16,9 +16,11 @@ import sys
 import zlib
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers.brachistochrone import brachistochrone_problem
 
 from stagejax import (
     ESGRA,
@@ -114,6 +116,18 @@ class _Opaque:
 
     def __call__(self, x):
         return 2.0 * x
+
+
+@pytest.mark.parametrize(
+    "method", [HermiteSimpson(segments=3), MultipleShooting(segments=3)], ids=["hs", "ms"]
+)
+def test_transcribed_functions_export_so_their_programs_can_be_stored(method):
+    # A program is stored only if jax.export serialises it, which fails on host callbacks (an integration
+    # with diffrax's throw=True is one): then nothing of it is cached, and every run compiles it again.
+    tp = transcribe(brachistochrone_problem(), method)
+    z = jax.ShapeDtypeStruct(tp.guess().shape, jnp.float64)
+    for fn in (tp.nlp.objective, tp.nlp.eq, tp.nlp.eq_jac):
+        assert jax.export.export(jax.jit(lambda z, fn=fn: fn(z)))(z).serialize()
 
 
 def test_unknown_objects_are_compiled_but_not_stored():

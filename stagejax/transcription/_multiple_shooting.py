@@ -130,6 +130,10 @@ class MultipleShooting(AbstractTranscription):
             stepsize_controller=diffrax.ConstantStepSize(),
             adjoint=diffrax.ForwardMode(),
             max_steps=self.substeps + 1,
+            throw=False,
         )
         ys = sol.ys[: self.substeps] if every_step else sol.ys
+        # An integration diffrax did not complete gives NaN defects, which ESGRA reports as a non-finite
+        # evaluation (throw=True would put a host callback into the program, which then cannot be stored).
+        ys = ys + jnp.where(sol.result == diffrax.RESULTS.successful, 0.0, jnp.nan)
         return jnp.split(ys, sizes, axis=1)
