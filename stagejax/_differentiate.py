@@ -73,11 +73,16 @@ def minimize_transcribed(
     its multipliers are mapped back to `tp`'s own units; P, Q, the violation and the history are those
     of the problem solved.
 
-    Arguments and raises: as `solve_transcribed`.
+    Arguments and raises: as `solve_transcribed`; also ValueError at trace time when differentiated with a
+    transcription whose defects have no reverse mode (`MultipleShooting`): the implicit adjoint forms the
+    Hessian of the Lagrangian forward-over-reverse.
 
     Returns:
         The NLP solver's `Solution`, in `tp`'s units.
     """
+    if not tp.method.reverse_differentiable:
+        arrays, static = eqx.partition(tp, eqx.is_inexact_array)
+        tp = eqx.combine(_not_differentiated(arrays, method=type(tp.method).__name__), static)
     if not tp.problem.automatic_scale:
         return minimize(tp.nlp, z0, solver=solver, throw=throw)
     scaled, z_factors, eq_factors = tp.with_state_scale(tp.automatic_state_scale(z0))
@@ -87,3 +92,18 @@ def minimize_transcribed(
         eq=m.eq * eq_factors, ineq=m.ineq, lower=m.lower * z_factors, upper=m.upper * z_factors
     )
     return eqx.tree_at(lambda s: (s.x, s.multipliers), sol, (sol.x / z_factors, multipliers))
+
+
+@eqx.filter_custom_jvp
+def _not_differentiated(arrays, *, method):
+    return arrays
+
+
+@_not_differentiated.def_jvp
+def _not_differentiated_jvp(primals, tangents, *, method):
+    raise ValueError(
+        f"A solve transcribed by {method} cannot be differentiated: the implicit adjoint needs the "
+        "Hessian of the Lagrangian, formed forward-over-reverse, and its defects integrate in forward mode "
+        "only. Differentiate a HermiteSimpson transcription of the problem, or use the envelope "
+        "sensitivities (stagejax.sweeps.lagrangian_gradient(..., reverse=False)) for the optimal objective."
+    )

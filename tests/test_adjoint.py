@@ -316,3 +316,22 @@ def test_scaled_solve_has_the_same_derivative():
     np.testing.assert_allclose(sol.multipliers.eq, [1e4 * 0.7], rtol=1e-9)
     np.testing.assert_allclose(jax.grad(lambda a: solved(a).x[0])(a), 50.0, rtol=1e-9)
     np.testing.assert_allclose(jax.grad(lambda a: solved(a).objective)(a), 1e4 * 0.7, rtol=1e-9)
+
+
+def test_differentiating_a_multiple_shooting_solve_names_the_limitation():
+    # Its defects integrate in forward mode only, and the adjoint needs reverse mode for the Hessian: the
+    # error says so at trace time, instead of JAX's own error from inside diffrax's loop.
+    from helpers.brachistochrone import brachistochrone_problem
+
+    import stagejax as sj
+
+    tp0 = sj.transcribe(brachistochrone_problem(), sj.MultipleShooting(segments=3))
+    z0 = tp0.guess()
+
+    def time(g):
+        tp = eqx.tree_at(lambda tp: tp.problem.phases[0].dynamics.g, tp0, g)
+        return sj.solve_transcribed(tp, z0).result.objective
+
+    for derivative in (jax.grad, jax.jacfwd):
+        with pytest.raises(ValueError, match="MultipleShooting cannot be differentiated.*HermiteSimpson"):
+            derivative(time)(9.81)

@@ -524,11 +524,15 @@ def test_family_rows_and_names(family):
         family.row({"mass2": 1.0})
 
 
-def test_generic_sweep_against_the_analytic_brachistochrone():
+@pytest.mark.parametrize(
+    "method", [sj.HermiteSimpson(segments=10), sj.MultipleShooting(segments=10)], ids=["hs", "ms"]
+)
+def test_generic_sweep_against_the_analytic_brachistochrone(method):
     # Not VLM-1: a builder function that changes g in a transcribed brachistochrone. Time scales as
     # 1/sqrt(g) for fixed end points, so t* sqrt(g) is one constant over the grid (the mesh error too is
     # scale-free) and dt*/dg = -t*/(2 g) exactly; the envelope-theorem column must give that derivative.
-    tp0 = sj.transcribe(B.brachistochrone_problem(), sj.HermiteSimpson(segments=10))
+    # Multiple shooting's defects have no reverse mode, so its column comes from forward mode.
+    tp0 = sj.transcribe(B.brachistochrone_problem(), method)
 
     def build(v):
         return eqx.tree_at(lambda tp: tp.problem.phases[0].dynamics.g, tp0, v["g"])

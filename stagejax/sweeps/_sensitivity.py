@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 
-def lagrangian_gradient(build: Callable, values, z, multipliers):
+def lagrangian_gradient(build: Callable, values, z, multipliers, *, reverse: bool = True):
     """d/d(values) of the Lagrangian of `build(values)` at fixed z and multipliers (traceable).
 
     Arguments:
@@ -28,6 +28,9 @@ def lagrangian_gradient(build: Callable, values, z, multipliers):
         values: any PyTree of arrays (the problem's numbers).
         z: the optimum (held fixed: no derivative flows through it).
         multipliers: the optimum's `Multipliers` (ESGRA convention).
+        reverse: one reverse pass (True) or one forward pass per number in `values` (False): for a
+            transcription whose defects have no reverse mode (`MultipleShooting`; pass
+            `tp.method.reverse_differentiable`).
 
     Returns:
         The gradient, with the structure of `values`.
@@ -45,4 +48,4 @@ def lagrangian_gradient(build: Callable, values, z, multipliers):
         upper = jnp.where(jnp.isfinite(tp.upper), tp.upper, 0.0)
         return value + jnp.dot(m.lower, lower) - jnp.dot(m.upper, upper)
 
-    return jax.grad(lagrangian)(values)
+    return (jax.grad if reverse else jax.jacfwd)(lagrangian)(values)

@@ -10,6 +10,7 @@ transcription/_colouring.py; the NLP, transcription/_transcribed.py.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -30,6 +31,10 @@ class AbstractTranscription(eqx.Module):
     """
 
     segments: int | tuple[int, ...] = eqx.field(static=True, default=20)
+    # Whether the defects can be differentiated in reverse mode (jax.grad, jax.vjp): what the envelope
+    # sensitivities (stagejax.sweeps.lagrangian_gradient, which then uses forward mode) and the implicit
+    # adjoint (which needs it) ask.
+    reverse_differentiable: ClassVar[bool] = True
 
     def segments_per_phase(self, num_phases: int) -> tuple[int, ...]:
         """Segment count of every phase.

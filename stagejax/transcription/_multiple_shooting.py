@@ -8,6 +8,8 @@ Forward-mode differentiation through the integrator (`diffrax.ForwardMode`) feed
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -30,6 +32,9 @@ class MultipleShooting(AbstractTranscription):
             the defects, so each path row depends on its segment's start state and controls only.
     """
 
+    # The integrals are differentiated in forward mode (diffrax.ForwardMode: the Jacobian's columns are
+    # JVPs); diffrax's loop has no reverse-mode rule then.
+    reverse_differentiable: ClassVar[bool] = False
     # None rather than a Tsit5 instance: diffrax is imported where the defects are traced, not with stagejax.
     solver: object = None
     substeps: int = eqx.field(static=True, default=4)
