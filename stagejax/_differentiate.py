@@ -105,5 +105,5 @@ def _not_differentiated_jvp(primals, tangents, *, method):
         f"A solve transcribed by {method} cannot be differentiated: the implicit adjoint needs the "
         "Hessian of the Lagrangian, formed forward-over-reverse, and its defects integrate in forward mode "
         "only. Differentiate a HermiteSimpson transcription of the problem, or use the envelope "
-        "sensitivities (stagejax.sweeps.lagrangian_gradient(..., reverse=False)) for the optimal objective."
+        "sensitivities (stagejax.sweeps.lagrangian_gradient) for the optimal objective."
     )

@@ -251,9 +251,7 @@ def sweep_vlm1(
 def payload_gradient(tp, values: VehicleValues, z, multipliers) -> VehicleValues:
     """d payload*/d(values) [kg per unit of each value] at the optimum z (traceable)."""
     mc_ref = find_vehicle(tp).mc_ref
-    grads = lagrangian_gradient(
-        lambda v: set_vehicle_values(tp, v), values, z, multipliers, reverse=tp.method.reverse_differentiable
-    )
+    grads = lagrangian_gradient(lambda v: set_vehicle_values(tp, v), values, z, multipliers)
     return jax.tree.map(lambda g: -mc_ref * g, grads)
 
 

@@ -67,9 +67,7 @@ def _case(family: AbstractFamily, row, z0, solver: ESGRA) -> CaseResult:
         cycles=sol.iterations,
         P=sol.P,
         Q=sol.Q,
-        sensitivities=lagrangian_gradient(
-            build, row, sol.x, sol.multipliers, reverse=tp.method.reverse_differentiable
-        ),
+        sensitivities=lagrangian_gradient(build, row, sol.x, sol.multipliers),
         multipliers=sol.multipliers,
         outputs=family.outputs(tp, sol.x),
     )

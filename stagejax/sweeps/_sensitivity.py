@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 
-def lagrangian_gradient(build: Callable, values, z, multipliers, *, reverse: bool = True):
+def lagrangian_gradient(build: Callable, values, z, multipliers):
     """d/d(values) of the Lagrangian of `build(values)` at fixed z and multipliers (traceable).
 
     Arguments:
@@ -28,12 +28,11 @@ def lagrangian_gradient(build: Callable, values, z, multipliers, *, reverse: boo
         values: any PyTree of arrays (the problem's numbers).
         z: the optimum (held fixed: no derivative flows through it).
         multipliers: the optimum's `Multipliers` (ESGRA convention).
-        reverse: one reverse pass (True) or one forward pass per number in `values` (False): for a
-            transcription whose defects have no reverse mode (`MultipleShooting`; pass
-            `tp.method.reverse_differentiable`).
 
     Returns:
-        The gradient, with the structure of `values`.
+        The gradient, with the structure of `values`: by one reverse pass, or by one forward pass per
+        number in `values` where the transcription's defects have no reverse mode
+        (`AbstractTranscription.reverse_differentiable`, False for `MultipleShooting`).
     """
     z = jax.lax.stop_gradient(z)
     m = jax.lax.stop_gradient(multipliers)
@@ -48,4 +47,5 @@ def lagrangian_gradient(build: Callable, values, z, multipliers, *, reverse: boo
         upper = jnp.where(jnp.isfinite(tp.upper), tp.upper, 0.0)
         return value + jnp.dot(m.lower, lower) - jnp.dot(m.upper, upper)
 
+    reverse = build(values).method.reverse_differentiable
     return (jax.grad if reverse else jax.jacfwd)(lagrangian)(values)
