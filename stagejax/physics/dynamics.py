@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
@@ -71,6 +72,9 @@ class AscentDynamics(eqx.Module):
             raise ValueError(
                 f"AscentDynamics: the parameter dict p needs 'kc' (payload factor); got keys {sorted(p)}"
             )
+        return _state_rate(self, x, u, p)
+
+    def _state_rate(self, x: Array, u: Array, p: Mapping[str, ArrayLike]) -> Array:
         R, lat = x[0], x[2]
         pitch, yaw = u[0], u[1]
         mass, thrust, drag = self._axial_forces(x, p)
@@ -108,7 +112,9 @@ class AscentDynamics(eqx.Module):
         Returns:
             scalar q [Pa].
         """
-        x = jnp.asarray(x)
+        return _dynamic_pressure(self, jnp.asarray(x))
+
+    def _dynamic_pressure(self, x: Array) -> Array:
         rho = self._atmosphere(x).density
         return self.aero_on * 0.5 * rho * jnp.sum(jnp.square(air_velocity(self.earth, x)))
 
@@ -125,5 +131,28 @@ class AscentDynamics(eqx.Module):
         Returns:
             scalar load factor [-].
         """
-        mass, thrust, drag = self._axial_forces(jnp.asarray(x), p)
+        return _axial_load_factor(self, jnp.asarray(x), p)
+
+    def _axial_load_factor(self, x: Array, p: Mapping[str, ArrayLike]) -> Array:
+        mass, thrust, drag = self._axial_forces(x, p)
         return (thrust - drag) / (mass * self.earth.g0)
+
+
+# The state rate and the two path quantities are jitted functions of the dynamics module (whose fields are
+# all arrays or static): a transcription evaluates them many times (nodes and midpoints, constraints and
+# their Jacobian, trial points), and JAX then traces each once and re-uses its jaxpr and the
+# transformations of it, where a plain method would be traced again at every call. The compiled program is
+# about the same size (XLA inlines the calls).
+@jax.jit
+def _state_rate(dyn: AscentDynamics, x: Array, u: Array, p: Mapping[str, ArrayLike]) -> Array:
+    return dyn._state_rate(x, u, p)
+
+
+@jax.jit
+def _dynamic_pressure(dyn: AscentDynamics, x: Array) -> Array:
+    return dyn._dynamic_pressure(x)
+
+
+@jax.jit
+def _axial_load_factor(dyn: AscentDynamics, x: Array, p: Mapping[str, ArrayLike]) -> Array:
+    return dyn._axial_load_factor(x, p)

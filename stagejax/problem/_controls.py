@@ -9,6 +9,7 @@ of each kind of law instead of one per channel (VLM-1: three instead of fourteen
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -36,6 +37,10 @@ def _members(problem: Problem, law_params, group) -> list:
     return [(problem.phases[i].controls[c].for_value(), jnp.asarray(law_params[i][c])) for i, c in group]
 
 
+# Jitted so that each kind of law is traced once: a transcription evaluates the laws at its nodes, its
+# midpoints and the phase ends, in the constraints and in their Jacobian, and JAX re-uses the traced jaxpr
+# (and its transformations) at every later call. XLA inlines the calls: the compiled program keeps its size.
+@eqx.filter_jit
 def _value(member, tau, t, x, p):
     law, params = member
     return law.value(params, tau, t, x, p)
