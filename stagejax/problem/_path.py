@@ -13,10 +13,13 @@ the phase and the function at fault.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 
 def bounded_channels(phase) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -46,24 +49,65 @@ def has_path_ineq(phase) -> bool:
     return phase.path_ineq is not None or bool(lo) or bool(hi)
 
 
+class PathRows(eqx.Module):
+    """What the path rows of a phase at one point need of the phase: its path functions and the bounds of
+    the channels whose control bounds are path inequalities (`bounded_channels`).
+
+    Phases whose PathRows have one structure (`structure_key`: e.g. the same kind of limit on several
+    phases of an ascent) are evaluated together, their arrays stacked, by one vmapped call
+    (transcription/_path.py): a compiled program then holds one copy of each kind of path function instead
+    of one per phase.
+
+    Fields:
+        path_eq, path_ineq: the phase's path functions (t, x, u, p) -> rows, or None.
+        lower, upper: the finite control bounds of the channels `lower_channels` and `upper_channels`.
+    """
+
+    path_eq: Callable | None
+    path_ineq: Callable | None
+    lower: Array
+    upper: Array
+    lower_channels: tuple[int, ...] = eqx.field(static=True)
+    upper_channels: tuple[int, ...] = eqx.field(static=True)
+
+    def eq(self, t, x, u, p):
+        """The path equality residuals (k,) at one point."""
+        return jnp.atleast_1d(self.path_eq(t, x, u, p))
+
+    def ineq(self, t, x, u, p):
+        """The path inequality residuals (k,) at one point: the phase's `path_ineq`, then control bounds."""
+        parts = []
+        if self.path_ineq is not None:
+            parts.append(jnp.atleast_1d(self.path_ineq(t, x, u, p)))
+        if self.lower_channels:
+            parts.append(self.lower - jnp.stack([u[c] for c in self.lower_channels]))
+        if self.upper_channels:
+            parts.append(jnp.stack([u[c] for c in self.upper_channels]) - self.upper)
+        return jnp.concatenate(parts)
+
+
+def path_rows(phase) -> PathRows:
+    """The `PathRows` of a phase."""
+    lo_c, hi_c = bounded_channels(phase)
+    lo, hi = phase.control_bounds if phase.control_bounds is not None else ((), ())
+    return PathRows(
+        phase.path_eq,
+        phase.path_ineq,
+        jnp.asarray([lo[c] for c in lo_c], dtype=float),
+        jnp.asarray([hi[c] for c in hi_c], dtype=float),
+        lo_c,
+        hi_c,
+    )
+
+
 def path_eq_values(phase, t, x, u, p):
     """The path equality residuals (k,) of a phase at one point."""
-    return jnp.atleast_1d(phase.path_eq(t, x, u, p))
+    return path_rows(phase).eq(t, x, u, p)
 
 
 def path_ineq_values(phase, t, x, u, p):
     """The path inequality residuals (k,) of a phase at one point: its `path_ineq`, then control bounds."""
-    parts = []
-    if phase.path_ineq is not None:
-        parts.append(jnp.atleast_1d(phase.path_ineq(t, x, u, p)))
-    lo_c, hi_c = bounded_channels(phase)
-    if lo_c:
-        lo = phase.control_bounds[0]
-        parts.append(jnp.stack([lo[c] - u[c] for c in lo_c]))
-    if hi_c:
-        hi = phase.control_bounds[1]
-        parts.append(jnp.stack([u[c] - hi[c] for c in hi_c]))
-    return jnp.concatenate(parts)
+    return path_rows(phase).ineq(t, x, u, p)
 
 
 def path_sizes(problem) -> tuple[tuple[int, int], ...]:

@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..problem._path import has_path_eq, has_path_ineq, path_eq_values, path_ineq_values, path_sizes
+from ..problem._path import has_path_eq, has_path_ineq, path_eq_values, path_rows, path_sizes
+from ..problem._problem import map_members, structure_key
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,20 +80,28 @@ def path_layout(problem, method, segments, eq_start: int, ineq_start: int) -> Pa
 
 
 def _values(tp, z, which: str):
+    # The phases with rows of this kind, grouped by the structure of their PathRows: one vmapped call per
+    # group (problem/_path.py, PathRows), the rows in phase order.
     prob = tp.problem
+    has = has_path_eq if which == "eq" else has_path_ineq
+    phases = [i for i, ph in enumerate(prob.phases) if has(ph)]
+    if not phases:
+        return jnp.zeros(0)
     d = tp.decode(z)
     states = tp.method.path_states(prob, tp.groups, d)
-    parts = [jnp.zeros(0)]
-    for i, ph in enumerate(prob.phases):
-        if which == "eq" and has_path_eq(ph):
-            fn = path_eq_values
-        elif which == "ineq" and has_path_ineq(ph):
-            fn = path_ineq_values
-        else:
-            continue
-        t, x, u = states[i]
-        parts.append(jax.vmap(lambda t, x, u, ph=ph, fn=fn: fn(ph, t, x, u, d.p))(t, x, u).ravel())
-    return jnp.concatenate(parts)
+    members = {i: path_rows(prob.phases[i]) for i in phases}
+    groups: dict = {}
+    for i in phases:
+        groups.setdefault(structure_key(members[i]), []).append(i)
+
+    def rows(member, t, x, u):
+        return (member.eq if which == "eq" else member.ineq)(t, x, u, d.p)
+
+    values = {}
+    for group in groups.values():
+        points = [[states[i][k] for i in group] for k in range(3)]
+        values.update(zip(group, map_members(rows, [members[i] for i in group], *points), strict=True))
+    return jnp.concatenate([values[i].ravel() for i in phases])
 
 
 def path_eq(tp, z):
