@@ -9,6 +9,7 @@ HLO. The whole solve's fusions exceed the sum of its pieces by the solver's own 
 phase, the restoration, the step rule). No cache is read or written: every number is a fresh compile.
 
 Run:  python benchmarks/program_size.py [--scenario 1] [--transcription collocation] [--segments 20]
+                                        [--max-q PA] [--max-axial-g G] [--whole-only]
 """
 
 from __future__ import annotations
@@ -36,6 +37,9 @@ def main() -> None:
     parser.add_argument("--transcription", default="collocation")
     parser.add_argument("--segments", type=int, default=20)
     parser.add_argument("--cpus", type=int, default=2)
+    parser.add_argument("--max-q", type=float, default=None, help="dynamic-pressure limit [Pa]")
+    parser.add_argument("--max-axial-g", type=float, default=None, help="axial load-factor limit")
+    parser.add_argument("--whole-only", action="store_true", help="only the whole solve")
     args = parser.parse_args()
     pin_cpus(args.cpus)
     os.environ["STAGEJAX_CACHE_DIR"] = "off"
@@ -51,7 +55,8 @@ def main() -> None:
     from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
     from stagejax.transcription import transcribe
 
-    tp = transcribe(vlm1_problem(args.scenario), vlm1_transcription(args.transcription, args.segments))
+    problem = vlm1_problem(args.scenario, max_q=args.max_q, max_axial_g=args.max_axial_g)
+    tp = transcribe(problem, vlm1_transcription(args.transcription, args.segments))
     z0 = tp.guess()
     n, me, mi = z0.shape[0], tp.num_eq, tp.num_ineq
     z = jnp.concatenate([z0, jnp.zeros(mi)])
@@ -73,8 +78,15 @@ def main() -> None:
     if hasattr(tp, "eq_pattern"):
         pieces["  local rows (coloured products)"] = lambda z: tp.eq_pattern.compressed(tp.local_eq, z[:n])
         pieces["  boundary equalities (forward)"] = lambda z: tp._boundary_forward(tp.boundary_eq, z[:n])
+    if args.whole_only:
+        pieces = {}
+    limits = "".join(
+        f", {name} {value:g}"
+        for name, value in (("max q", args.max_q), ("max axial g", args.max_axial_g))
+        if value
+    )
     print(
-        f"VLM-1 scenario {args.scenario}, {args.transcription}, {args.segments} segments: n = {n}, "
+        f"VLM-1 scenario {args.scenario}, {args.transcription}, {args.segments} segments{limits}: n = {n}, "
         f"m_e = {me}, m_i = {mi}"
     )
     print(
