@@ -349,21 +349,25 @@ def call_member(branches: list, group_of: np.ndarray, member_of: np.ndarray, i, 
     return lax.switch(jnp.asarray(group_of)[i], branches, j, *args)
 
 
-def at_points_by_group(problem: Problem, groups, fn, *points) -> list:
+def at_points_by_group(problem: Problem, groups, fn, *points, members: list | None = None) -> list:
     """`fn(dynamics, *point)` at many points of every phase, one vmapped call per group of phases.
 
     Arguments:
-        groups: `phase_groups(problem)`.
-        fn: a function of one phase's dynamics and of one point's arrays (e.g. t, x, u).
+        groups: `phase_groups(problem)`, or groups of some of the phases by `structure_groups` of `members`.
+        fn: a function of one phase's dynamics (or member) and of one point's arrays (e.g. t, x, u).
         points: per argument of `fn` after the dynamics, a per-phase list of (k_i, ...) arrays.
+        members: per phase, what `fn` takes in place of the phase's dynamics (default the dynamics);
+            only the entries of phases in `groups` are read.
 
     Returns:
-        Per phase, the outputs of `fn` at its k_i points (a PyTree with leading axis k_i).
+        Per phase, the outputs of `fn` at its k_i points (a PyTree with leading axis k_i); None for a
+        phase in no group.
     """
+    if members is None:
+        members = [ph.dynamics for ph in problem.phases]
     out: list = [None] * len(problem.phases)
     for group in groups:
-        members = [problem.phases[i].dynamics for i in group]
-        values = map_members(fn, members, *[[arg[i] for i in group] for arg in points])
+        values = map_members(fn, [members[i] for i in group], *[[arg[i] for i in group] for arg in points])
         for i, v in zip(group, values, strict=True):
             out[i] = v
     return out
@@ -403,9 +407,15 @@ def map_members(fn, members: list, *points) -> list:
 
 
 def _group_phases(phases) -> tuple[tuple[int, ...], ...]:
+    return structure_groups({i: ph.dynamics for i, ph in enumerate(phases)})
+
+
+def structure_groups(trees: dict) -> tuple[tuple[int, ...], ...]:
+    """The keys of `trees` grouped by the `structure_key` of their values, in order of first appearance:
+    the trees of a group can be stacked and served by one trace (`map_members`)."""
     groups: dict = {}
-    for i, ph in enumerate(phases):
-        groups.setdefault(structure_key(ph.dynamics), []).append(i)
+    for i, tree in trees.items():
+        groups.setdefault(structure_key(tree), []).append(i)
     return tuple(tuple(g) for g in groups.values())
 
 

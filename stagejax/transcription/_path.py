@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problem._path import has_path_eq, has_path_ineq, path_eq_values, path_rows, path_sizes
-from ..problem._problem import map_members, structure_key
+from ..problem._problem import at_points_by_group, structure_groups
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,18 +89,14 @@ def _values(tp, z, which: str):
         return jnp.zeros(0)
     d = tp.decode(z)
     states = tp.method.path_states(prob, tp.groups, d)
-    members = {i: path_rows(prob.phases[i]) for i in phases}
-    groups: dict = {}
-    for i in phases:
-        groups.setdefault(structure_key(members[i]), []).append(i)
+    members = [path_rows(ph) if i in phases else None for i, ph in enumerate(prob.phases)]
+    groups = structure_groups({i: members[i] for i in phases})
 
     def rows(member, t, x, u):
         return (member.eq if which == "eq" else member.ineq)(t, x, u, d.p)
 
-    values = {}
-    for group in groups.values():
-        points = [[states[i][k] for i in group] for k in range(3)]
-        values.update(zip(group, map_members(rows, [members[i] for i in group], *points), strict=True))
+    points = [[s[k] for s in states] for k in range(3)]
+    values = at_points_by_group(prob, groups, rows, *points, members=members)
     return jnp.concatenate([values[i].ravel() for i in phases])
 
 
