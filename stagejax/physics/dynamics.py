@@ -143,16 +143,6 @@ class AscentDynamics(eqx.Module):
 # their Jacobian, trial points), and JAX then traces each once and re-uses its jaxpr and the
 # transformations of it, where a plain method would be traced again at every call. The compiled program is
 # about the same size (XLA inlines the calls).
-@jax.jit
-def _state_rate(dyn: AscentDynamics, x: Array, u: Array, p: Mapping[str, ArrayLike]) -> Array:
-    return dyn._state_rate(x, u, p)
-
-
-@jax.jit
-def _dynamic_pressure(dyn: AscentDynamics, x: Array) -> Array:
-    return dyn._dynamic_pressure(x)
-
-
-@jax.jit
-def _axial_load_factor(dyn: AscentDynamics, x: Array, p: Mapping[str, ArrayLike]) -> Array:
-    return dyn._axial_load_factor(x, p)
+_state_rate = jax.jit(AscentDynamics._state_rate)
+_dynamic_pressure = jax.jit(AscentDynamics._dynamic_pressure)
+_axial_load_factor = jax.jit(AscentDynamics._axial_load_factor)
