@@ -9,6 +9,7 @@ import abc
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, PyTree
 
 from ._gram_solver import GramFactor
@@ -126,26 +127,31 @@ class _Pairs(eqx.Module):
 
 
 def _two_loop(pairs: _Pairs, g):
-    """H g for the limited-memory BFGS inverse Hessian of the stored pairs (Nocedal's two-loop recursion)."""
-    pairs_s, pairs_y, count = pairs.s, pairs.y, pairs.count
-    m = pairs_s.shape[0]
-    used = jnp.minimum(count, m)
-    order = [(count - 1 - i) % m for i in range(m)]  # newest first
-    valid = [i < used for i in range(m)]
-    rho = [1.0 / jnp.dot(pairs_y[k], pairs_s[k]) for k in order]
-    q = g
-    coef = []
-    for k, ok, r in zip(order, valid, rho, strict=True):
-        a = jnp.where(ok, r * jnp.dot(pairs_s[k], q), 0.0)
-        q = q - a * pairs_y[k]
-        coef.append(a)
-    newest = order[0]
-    yy = jnp.dot(pairs_y[newest], pairs_y[newest])
-    gamma = jnp.where(used > 0, jnp.dot(pairs_s[newest], pairs_y[newest]) / yy, 1.0)
-    out = gamma * q
-    for k, ok, r, a in reversed(list(zip(order, valid, rho, coef, strict=True))):
-        b = jnp.where(ok, r * jnp.dot(pairs_y[k], out), 0.0)
-        out = out + jnp.where(ok, a - b, 0.0) * pairs_s[k]
+    """H g for the limited-memory BFGS inverse Hessian of the stored pairs (Nocedal's two-loop recursion).
+
+    Both loops are scans over the pairs, newest first, so that a program holds one copy of each loop's
+    body whatever the memory."""
+    m = pairs.s.shape[0]
+    used = jnp.minimum(pairs.count, m)
+    order = (pairs.count - 1 - jnp.arange(m)) % m  # newest first
+    s, y = pairs.s[order], pairs.y[order]
+    valid = jnp.arange(m) < used
+
+    def newest_to_oldest(q, pair):
+        s_k, y_k, ok = pair
+        a = jnp.where(ok, (1.0 / jnp.dot(y_k, s_k)) * jnp.dot(s_k, q), 0.0)
+        return q - a * y_k, a
+
+    q, coef = lax.scan(newest_to_oldest, g, (s, y, valid))
+    yy = jnp.dot(y[0], y[0])
+    gamma = jnp.where(used > 0, jnp.dot(s[0], y[0]) / yy, 1.0)
+
+    def oldest_to_newest(out, pair):
+        s_k, y_k, ok, a = pair
+        b = jnp.where(ok, (1.0 / jnp.dot(y_k, s_k)) * jnp.dot(y_k, out), 0.0)
+        return out + jnp.where(ok, a - b, 0.0) * s_k, None
+
+    out, _ = lax.scan(oldest_to_newest, gamma * q, (s, y, valid, coef), reverse=True)
     return out
 
 
