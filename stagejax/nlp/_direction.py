@@ -130,7 +130,8 @@ def _two_loop(pairs: _Pairs, g):
     """H g for the limited-memory BFGS inverse Hessian of the stored pairs (Nocedal's two-loop recursion).
 
     Both loops are scans over the pairs, newest first, so that a program holds one copy of each loop's
-    body whatever the memory."""
+    body whatever the memory.
+    """
     m = pairs.s.shape[0]
     used = jnp.minimum(pairs.count, m)
     order = (pairs.count - 1 - jnp.arange(m)) % m  # newest first
