@@ -49,13 +49,13 @@ from stagejax import _cache  # noqa: E402
 _cache.enable_cache()
 
 
-# The files that take longest, slowest first (their summed test times in a run of the whole suite:
-# `--junitxml`, benchmarks/results/2026-12-24-suite-order.md). With `--dist loadfile` the workers take whole
-# files in collection order (pyproject.toml turns off pytest-xdist's reordering by test count), so the long
-# files start first and the short ones fill the ends. pytest-xdist hands each of the n workers two files to
-# begin with, worker k files k and n + k: on two workers the second runs test_esgra.py and then
-# test_sweeps.py, and takes test_notebooks.py next, whose notebook 02 loads the sweep's single-case program
-# that test_sweeps.py compiled (with another number of workers it may compile it).
+# The files that take longest, slowest first (their summed test times in a run of the whole suite,
+# benchmarks/results/2026-12-24-lbfgs-scans.md). With `--dist loadfile` the workers take whole files in
+# collection order (pyproject.toml turns off pytest-xdist's reordering by test count), so the long files
+# start first and the short ones fill the ends. pytest-xdist hands each of the n workers two files to begin
+# with, worker k files k and n + k: on two workers the second runs test_esgra.py and then test_sweeps.py.
+# test_notebooks.py comes after test_sweeps.py, so notebook 02 finds the sweep's single-case program in the
+# suite's cache once test_sweeps.py has compiled it (else it compiles it itself).
 _SLOW_FILES = (
     "test_differentiate.py",
     "test_esgra.py",

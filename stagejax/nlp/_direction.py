@@ -140,19 +140,20 @@ def _two_loop(pairs: _Pairs, g):
 
     def newest_to_oldest(q, pair):
         s_k, y_k, ok = pair
-        a = jnp.where(ok, (1.0 / jnp.dot(y_k, s_k)) * jnp.dot(s_k, q), 0.0)
-        return q - a * y_k, a
+        rho = 1.0 / jnp.dot(y_k, s_k)
+        a = jnp.where(ok, rho * jnp.dot(s_k, q), 0.0)
+        return q - a * y_k, (rho, a)
 
-    q, coef = lax.scan(newest_to_oldest, g, (s, y, valid))
+    q, (rho, coef) = lax.scan(newest_to_oldest, g, (s, y, valid))
     yy = jnp.dot(y[0], y[0])
     gamma = jnp.where(used > 0, jnp.dot(s[0], y[0]) / yy, 1.0)
 
     def oldest_to_newest(out, pair):
-        s_k, y_k, ok, a = pair
-        b = jnp.where(ok, (1.0 / jnp.dot(y_k, s_k)) * jnp.dot(y_k, out), 0.0)
+        s_k, y_k, ok, rho_k, a = pair
+        b = jnp.where(ok, rho_k * jnp.dot(y_k, out), 0.0)
         return out + jnp.where(ok, a - b, 0.0) * s_k, None
 
-    out, _ = lax.scan(oldest_to_newest, gamma * q, (s, y, valid, coef), reverse=True)
+    out, _ = lax.scan(oldest_to_newest, gamma * q, (s, y, valid, rho, coef), reverse=True)
     return out
 
 
