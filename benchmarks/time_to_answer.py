@@ -12,6 +12,9 @@ the CasADi + IPOPT peer's whole process (model build, its own forward-simulated 
 
 The peer does less than `cli` (no re-simulation, no figures). Every run's wall time includes the Python
 start-up and the imports. Compile and solve seconds reported by the jobs themselves are printed beside.
+A cold run answers from the solve's quick tier and leaves its full compile to a background worker
+(stagejax/_upgrade.py); the script waits for it after the run (not counted in the run's wall time, printed
+as `background_upgrade_s`), so the warm run loads the full tier.
 
     python benchmarks/time_to_answer.py [--jobs cli,library,sweep,peer] [--repeats 1] [--json FILE]
 """
@@ -28,6 +31,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from stagejax import _upgrade
+
 HERE = Path(__file__).resolve().parent
 
 LIBRARY = """
@@ -42,6 +47,9 @@ print(json.dumps({"payload_kg": float(sol.trajectory.p["kc"]) * 100.0, "cycles":
 """
 
 
+UPGRADES: list[float] = []
+
+
 def _run(argv: list[str], cache: str, cwd: Path) -> tuple[float, str]:
     env = {**os.environ, "STAGEJAX_CACHE_DIR": cache, "MPLBACKEND": "Agg"}
     t = time.perf_counter()
@@ -49,6 +57,13 @@ def _run(argv: list[str], cache: str, cwd: Path) -> tuple[float, str]:
     seconds = time.perf_counter() - t
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+    # A cold run leaves the full compiles of its quick programs to a background worker
+    # (stagejax/_upgrade.py): waited for here, so that it neither runs beside the next measurement nor
+    # is missing from the warm run, and its time is reported.
+    t = time.perf_counter()
+    if Path(cache, "programs").exists() and not _upgrade.wait(cache, 900):
+        raise RuntimeError(f"the background upgrades in {cache} did not finish in 900 s")
+    UPGRADES.append(time.perf_counter() - t)
     return seconds, proc.stdout
 
 
@@ -62,14 +77,14 @@ def _cli(cache: str, work: Path) -> dict:
         "cycles": record["cycles"],
         "compile_s": record["compile_s"],
         "solve_s": record["solve_s"],
-        "programs": {p["name"]: p["source"] for p in record["programs"]},
+        "programs": {p["name"]: f"{p['source']}, {p['tier']}" for p in record["programs"]},
     }
 
 
 def _library(cache: str, work: Path) -> dict:
     seconds, stdout = _run([sys.executable, "-c", LIBRARY], cache, work)
     record = json.loads(stdout.strip().splitlines()[-1])
-    record["programs"] = {name: source for name, source, _ in record["programs"]}
+    record["programs"] = {name: f"{source}, {tier}" for name, source, _, tier in record["programs"]}
     return {"wall_s": seconds, **record}
 
 
@@ -117,6 +132,7 @@ def main(argv=None) -> dict:
             for k in range(args.repeats):
                 cache = str(work / f"cache-{job}-{k}")  # empty: a cold start
                 runs["cold"].append(JOBS[job](cache, work))
+                runs["cold"][-1]["background_upgrade_s"] = round(UPGRADES[-1], 1)
                 if job != "peer":  # the peer caches nothing
                     runs["warm"].append(JOBS[job](cache, work))
             results[job] = runs

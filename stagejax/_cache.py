@@ -36,11 +36,8 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
-import functools
-import hashlib
 import os
 import pickle
-import re
 import threading
 import time
 import warnings
@@ -52,6 +49,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from . import _upgrade
+from ._executables import _executable_path, _read_executable, _write_executable, _xla_compile, host_tag
 from ._fingerprint import fingerprint
 
 __all__ = [
@@ -174,6 +173,8 @@ class CompiledProgram:
             (got earlier in this process).
         lower_s: seconds spent tracing and lowering (or loading the stored program).
         compile_s: seconds spent in XLA compilation (or loading its executable from the cache).
+        tier: "full" (compiled with the options asked for) or "quick" (at LLVM level 0, until the
+            background upgrade's executable replaces it: stagejax/_upgrade.py).
     """
 
     name: str
@@ -184,6 +185,8 @@ class CompiledProgram:
     _static_args: object
     _args_tree: object
     _out: tuple
+    tier: str = "full"
+    _full_exe: Path | None = None  # a quick program's upgrade, swapped in when it appears
 
     def __call__(self, *args):
         dyn, _ = eqx.partition(args, eqx.is_array)
@@ -196,33 +199,6 @@ class CompiledProgram:
 
     def with_source(self, source: str) -> CompiledProgram:
         return dataclasses.replace(self, source=source, lower_s=0.0, compile_s=0.0)
-
-
-class _XlaHits:
-    """Counts JAX's persistent-cache hits while a compile runs (JAX reports them as monitoring events)."""
-
-    def __init__(self):
-        self.hits = 0
-
-    def __call__(self, event: str, **_):
-        if event == "/jax/compilation_cache/cache_hits":
-            self.hits += 1
-
-
-def _xla_compile(lowered, options):
-    counter = _XlaHits()
-    jax.monitoring.register_event_listener(counter)
-    try:
-        try:
-            compiled = lowered.compile(compiler_options=options)
-        except Exception as err:  # an option this jaxlib does not know: XLA's defaults
-            if options and "compiler_options" in str(err):
-                compiled = lowered.compile()
-            else:
-                raise
-    finally:
-        jax.monitoring.unregister_event_listener(counter)
-    return compiled, counter.hits > 0
 
 
 def _read(path: Path):
@@ -239,78 +215,6 @@ def _read(path: Path):
         return None
 
 
-@functools.cache
-def _host_tag() -> str:
-    """The backend, device kind, local device count, platform version and (on the CPU) host processor an
-    executable is for, and the id of the process's first device, which a serialised executable names: in a
-    jax.distributed job process 0's is the single process's, each other process has its own. (An executable
-    loaded in a process with another number of devices fails when it runs.)"""
-    device = jax.local_devices()[0]
-    parts = [jax.default_backend(), device.device_kind, str(getattr(device.client, "platform_version", ""))]
-    parts.append(f"devices {jax.local_device_count()}, first {device.id}")
-    if jax.default_backend() == "cpu":
-        try:
-            lines = Path("/proc/cpuinfo").read_text().splitlines()
-        except OSError:
-            lines = []
-        parts += sorted({line for line in lines if line.startswith(("model name", "flags"))})
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
-
-
-def _executable_path(path: Path) -> Path:
-    return path.with_name(f"{path.stem}-{_host_tag()}.exe")
-
-
-def _custom_calls(exported) -> set[str] | None:
-    """The custom-call targets of a stored program (None where its text cannot be read)."""
-    try:
-        return set(re.findall(r"custom_call @([A-Za-z0-9_]+)", exported.mlir_module()))
-    except Exception:
-        return None
-
-
-def _kernels_ready(targets: set[str]) -> bool:
-    """Whether an executable calling `targets` may run without being lowered in this process.
-
-    Lowering a LAPACK call (Cholesky, triangular solves) is what initialises jaxlib's LAPACK kernels on
-    the CPU; an executable loaded without lowering would call them uninitialised. Only LAPACK targets are
-    known here: an executable with any other custom call (or on a jax without this initialisation) is
-    not loaded directly but goes through the lowering and JAX's cache.
-    """
-    if not targets:
-        return True
-    if jax.default_backend() != "cpu" or not all(t.startswith("lapack_") for t in targets):
-        return False
-    try:
-        from jax._src.lax import linalg
-
-        linalg.initialize_lapack()
-    except Exception:
-        return False
-    return True
-
-
-def _read_executable(path: Path):
-    from jax.experimental import serialize_executable
-
-    try:
-        with open(path, "rb") as f:
-            payload, in_tree, out_tree, targets = pickle.load(f)
-        if not _kernels_ready(targets):
-            return None
-        os.utime(path)
-        # On this process's first device: by default it would go to every device of the job.
-        device = jax.local_devices()[0]
-        return serialize_executable.deserialize_and_load(
-            payload, in_tree, out_tree, backend=device.client, execution_devices=[device]
-        )
-    except FileNotFoundError:
-        return None
-    except Exception as err:  # truncated, foreign or for another jaxlib: compile again and overwrite it
-        _warn_once(f"read:{path.name}", f"ignoring the unreadable stored executable {path} ({err}).")
-        return None
-
-
 def _store(path: Path, data: bytes) -> None:
     """Write `data` to `path` atomically, then keep the newest `_STORED_PROGRAMS` files of its kind."""
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
@@ -320,18 +224,6 @@ def _store(path: Path, data: bytes) -> None:
     stored = sorted(path.parent.glob(f"*{path.suffix}"), key=lambda f: f.stat().st_mtime)
     for old in stored[:-_STORED_PROGRAMS]:
         old.unlink(missing_ok=True)
-
-
-def _write_executable(path: Path, compiled, exported) -> None:
-    from jax.experimental import serialize_executable
-
-    targets = _custom_calls(exported)
-    if targets is None or not _kernels_ready(targets):
-        return
-    try:
-        _store(path, pickle.dumps((*serialize_executable.serialize(compiled), targets)))
-    except Exception as err:  # full disk, a backend that cannot serialise: JAX's cache still has it
-        _warn_once("write-exe", f"could not store the executable {path.name} ({err}).")
 
 
 def _write(path: Path, exported, out) -> None:
@@ -348,7 +240,7 @@ def _write(path: Path, exported, out) -> None:
 
 @contextlib.contextmanager
 def recorded_programs(into: list):
-    """Within the block, append (name, source, lower_s, compile_s) of every program got to `into`."""
+    """Within the block, append (name, source, lower_s, compile_s, tier) of every program got to `into`."""
     _recorders.append(into)
     try:
         yield into
@@ -360,22 +252,43 @@ def program_records(programs: list) -> list[dict]:
     """What `recorded_programs` collected, one record per program name (its first use), for reports.
 
     Returns:
-        [{"name", "source", "seconds"}], seconds = tracing and lowering (or loading) plus compiling.
+        [{"name", "source", "seconds", "tier"}], seconds = tracing and lowering (or loading) plus
+        compiling; tier "full" or "quick" (`CompiledProgram`).
     """
     seen: dict = {}
-    for name, source, lower_s, compile_s in programs:
-        seen.setdefault(name, {"name": name, "source": source, "seconds": lower_s + compile_s})
+    for name, source, lower_s, compile_s, tier in programs:
+        seen.setdefault(name, {"name": name, "source": source, "seconds": lower_s + compile_s, "tier": tier})
     return list(seen.values())
 
 
 def _record(program: CompiledProgram) -> CompiledProgram:
     for into in _recorders:
-        into.append((program.name, program.source, program.lower_s, program.compile_s))
+        into.append(record_of(program))
     return program
 
 
+def record_of(program: CompiledProgram) -> tuple:
+    """(name, source, lower_s, compile_s, tier) of a program, as `recorded_programs` collects them."""
+    return (program.name, program.source, program.lower_s, program.compile_s, program.tier)
+
+
+def _upgraded(program: CompiledProgram) -> CompiledProgram:
+    """A quick-tier program with its full-tier executable swapped in, once the upgrade has stored it."""
+    if program._full_exe is None or not program._full_exe.exists():
+        return program
+    compiled = _read_executable(program._full_exe)
+    if compiled is None:
+        return program
+    return dataclasses.replace(program, _executable=compiled, tier="full", _full_exe=None)
+
+
 def compile_program(
-    name: str, fn: Callable, *args, compiler_options: dict | None = None, store: bool = True
+    name: str,
+    fn: Callable,
+    *args,
+    compiler_options: dict | None = None,
+    store: bool = True,
+    quick: bool = False,
 ) -> CompiledProgram:
     """Compile `fn(*args)` once per structure, through the stored programs and JAX's cache.
 
@@ -389,6 +302,9 @@ def compile_program(
         compiler_options: XLA compiler options of this compile.
         store: keep the program in the stored programs (False: in memory and in JAX's cache only, e.g.
             for arguments sharded over several devices: a stored program is lowered for one device).
+        quick: where no executable with `compiler_options` is stored yet, compile one at LLVM level 0
+            (sooner, slower code) and have the full one compiled in the background (stagejax/_upgrade.py).
+            For programs a process runs a few times (a single solve), not for a sweep's many cases.
 
     Returns:
         The CompiledProgram.
@@ -401,6 +317,7 @@ def compile_program(
         key = "memory:" + key
     if key is not None and key in _memory:
         _memory.move_to_end(key)
+        _memory[key] = _upgraded(_memory[key])
         return _record(_memory[key].with_source("memory"))
     # Host arrays to the device in one call: jnp.asarray would convert them one by one, each through an
     # eagerly compiled conversion the first time a shape is met.
@@ -445,20 +362,36 @@ def compile_program(
     t = time.perf_counter()
     executables = path is not None and _state["executables"]
     compiled = _read_executable(_executable_path(path)) if stored is not None and executables else None
+    tier = "full"
+    quick = quick and executables and compiled is None and _upgrade.enabled()
+    if quick:
+        tier = "quick"
+        if stored is not None:
+            compiled = _read_executable(_executable_path(path, quick=True))
     hit = compiled is not None
     if compiled is None:
         if lowered is None:
             lowered = jax.jit(exported.call).lower(*leaves)
-        compiled, hit = _xla_compile(lowered, compiler_options)
+        options = {**(compiler_options or {}), **_upgrade.QUICK_OPTIONS} if quick else compiler_options
+        compiled, hit = _xla_compile(lowered, options)
         # Only an executable compiled here is written: one JAX loaded from its cache serialises without
         # its kernels.
         if executables and not hit:
-            _write_executable(_executable_path(path), compiled, exported)
+            _write_executable(_executable_path(path, quick=quick), compiled, exported)
+    full_exe = None
+    if quick:
+        full_exe = _executable_path(path)
+        try:
+            _upgrade.request(path, full_exe, compiler_options, host_tag())
+        except OSError as err:  # an unwritable request or log: the quick executable stays in use
+            _warn_once("upgrade", f"could not ask for the full compile of {path.name} ({err}).")
     compile_s = time.perf_counter() - t
     source = {(False, False): "compiled", (False, True): "traced", (True, False): "recompiled"}.get(
         (stored is not None, hit), "loaded"
     )
-    program = CompiledProgram(name, source, lower_s, compile_s, compiled, static, args_tree, out)
+    program = CompiledProgram(
+        name, source, lower_s, compile_s, compiled, static, args_tree, out, tier=tier, _full_exe=full_exe
+    )
     if key is not None:
         _memory[key] = program
         while len(_memory) > _MEMORY_SIZE:

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._cache import compile_program, program_records, recorded_programs
+from ._cache import compile_program, program_records, record_of, recorded_programs
 from ._checks import check_data, check_guess
 from ._differentiate import solve_transcribed
 from .nlp import ESGRA, compiler_options
@@ -36,10 +36,12 @@ class OCPSolution(eqx.Module):
         result: the NLP solver's Solution (status, cycles, multipliers, history).
         trajectory, guess: the optimal and the initial trajectories in physical units.
         compile_s, solve_s: time to get the compiled solve (trace, lower and compile, or load it from
-            the cache) and the solve's run time [s].
+            the cache) and the solve's run time [s], on the code of the solve program's tier.
         programs: per compiled program of the solve ("simulate" for the guess, "solve"), a tuple
-            (name, source, seconds); source "compiled", "loaded" (from the cache), "recompiled" (stored
-            program loaded, XLA executable compiled) or "memory" (see `stagejax._cache`).
+            (name, source, seconds, tier); source "compiled", "loaded" (from the cache), "recompiled"
+            (stored program loaded, XLA executable compiled) or "memory"; tier "full", or "quick" for a
+            first solve of its structure, run on quickly compiled code while the full compile is done in
+            the background (see `stagejax._cache` and `stagejax._upgrade`).
     """
 
     transcribed: TranscribedProblem
@@ -120,12 +122,16 @@ def solve(
     stand_in = np.zeros(tp.layout.size)
     options = compiler_options()
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        pending = pool.submit(compile_program, "solve", _run, tp, stand_in, solver, compiler_options=options)
+        # quick: a first solve of this structure runs on quickly compiled code while the full compile
+        # is done in the background for later runs (stagejax/_upgrade.py).
+        pending = pool.submit(
+            compile_program, "solve", _run, tp, stand_in, solver, compiler_options=options, quick=True
+        )
         with recorded_programs(programs):
             z0 = tp.guess() if guess is None else np.asarray(guess, dtype=float)
         check_guess(tp, z0)  # a non-finite guess: ValueError naming the phase, before compiling (_checks.py)
         program = pending.result()
-    programs.append((program.name, program.source, program.lower_s, program.compile_s))
+    programs.append(record_of(program))
     if z0.shape != stand_in.shape:
         raise ValueError(
             f"solve(guess=...) must have shape {stand_in.shape}, the decision vector's; got {z0.shape}."
@@ -143,7 +149,7 @@ def solve(
         guess_trajectory,
         program.lower_s + program.compile_s,
         solve_s,
-        tuple((r["name"], r["source"], r["seconds"]) for r in program_records(programs)),
+        tuple((r["name"], r["source"], r["seconds"], r["tier"]) for r in program_records(programs)),
     )
     if throw and not out.success:
         raise RuntimeError(f"solve did not converge: {out.status}")

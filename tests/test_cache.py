@@ -263,3 +263,67 @@ def test_memoized_results_come_from_memory_then_disk_and_errors_are_raised_as_th
     with pytest.raises(ValueError, match="bad input") as info:
         _cache.memoized("refused", _refused, x)
     assert info.value.__context__ is None
+
+
+# A program asked for with quick=True (the quick tier, stagejax/_upgrade.py): its source, tier and values,
+# and with an argument, the same again after the background upgrade is done (in memory: swapped in).
+_QUICK = """
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+from stagejax import _cache, _upgrade
+def f(x):
+    return jnp.cumsum(jnp.sin(x) * x) / (1.0 + x @ x)
+x = np.linspace(0.0, 1.0, 7)
+def get():
+    p = _cache.compile_program("quick_toy", f, x, quick=True)
+    return [p.source, p.tier, np.asarray(p(x)).tolist()]
+out = [get()]
+if len(sys.argv) > 1:
+    out.append(_upgrade.wait(_cache.cache_dir(), 300))
+    out.append(get())
+print(json.dumps(out))
+"""
+
+
+def _quick_child(cache: str, *argv: str, **extra_env: str) -> list:
+    # The suite's XLA_FLAGS choose LLVM level 0, which turns the quick tier off: the children run without.
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "optimization_level" not in f)
+    env = {**os.environ, "STAGEJAX_CACHE_DIR": cache, "XLA_FLAGS": flags, **extra_env}
+    proc = subprocess.run(
+        [sys.executable, "-c", _QUICK, *argv],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "stagejax cache" not in proc.stderr, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_quick_tier_answers_first_and_the_upgrade_replaces_it(tmp_path):
+    from stagejax import _upgrade
+
+    cache = tmp_path / "cache"
+    first, done, swapped = _quick_child(str(cache), "wait")
+    assert first[:2] == ["compiled", "quick"]
+    assert done is True
+    # The same process, after the background worker stored the full executable: swapped in at its next use.
+    assert swapped[:2] == ["memory", "full"]
+    # A fresh process loads the full executable.
+    (loaded,) = _quick_child(str(cache))
+    assert loaded[:2] == ["loaded", "full"]
+    # Code from another LLVM level: the same numbers to round-off.
+    np.testing.assert_allclose(swapped[2], first[2], rtol=1e-14, atol=0)
+    np.testing.assert_array_equal(loaded[2], swapped[2])
+    files = {f.name for f in (cache / "programs").iterdir()}
+    assert not any(name.endswith(("-quick.exe", ".upgrade", ".upgrade-failed")) for name in files), files
+    assert _upgrade.LOCK not in files
+    assert "upgraded quick_toy-" in (cache / "programs" / ".upgrader.log").read_text()
+    # Turned off, or with an optimisation level set in XLA_FLAGS (as the suite does): compiled in full.
+    (off,) = _quick_child(str(tmp_path / "off"), STAGEJAX_QUICK_COMPILE="off")
+    (level,) = _quick_child(str(tmp_path / "level"), XLA_FLAGS="--xla_backend_optimization_level=1")
+    assert off[:2] == level[:2] == ["compiled", "full"]
+    assert not list((tmp_path / "off" / "programs").glob("*.upgrade"))

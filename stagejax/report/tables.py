@@ -171,8 +171,12 @@ def solver_table(summary: Mapping[str, Any]) -> str:
         ("launch yaw [deg]", _launch_yaw(summary), "-"),
     ]
     for program in summary.get("programs", ()):
-        # Where each compiled program came from: compiled here, or loaded from the cache.
-        rows.append((f"program {program['name']}", f"{program['source']} ({program['seconds']:.2f} s)", "-"))
+        # Where each compiled program came from: compiled here, or loaded from the cache; "quick": code
+        # compiled quickly for this run, the full compile done in the background (stagejax/_upgrade.py).
+        quick = ", quick" if program.get("tier") == "quick" else ""
+        rows.append(
+            (f"program {program['name']}", f"{program['source']}{quick} ({program['seconds']:.2f} s)", "-")
+        )
     title = (
         f"NLP and solver, {SCENARIO_LABELS.get(summary['scenario'], summary['scenario'])}, "
         f"{summary['transcription']} (paper Tables 3/6)"
