@@ -289,6 +289,7 @@ def compile_program(
     compiler_options: dict | None = None,
     store: bool = True,
     quick: bool = False,
+    on_compile: Callable[[], None] | None = None,
 ) -> CompiledProgram:
     """Compile `fn(*args)` once per structure, through the stored programs and JAX's cache.
 
@@ -305,6 +306,8 @@ def compile_program(
         quick: where no executable with `compiler_options` is stored yet, compile one at LLVM level 0
             (sooner, slower code) and have the full one compiled in the background (stagejax/_upgrade.py).
             For programs a process runs a few times (a single solve), not for a sweep's many cases.
+        on_compile: called (in this thread) as soon as it is known that the program is not loaded from
+            the stored programs: it is traced, and its XLA executable compiled or found in JAX's cache.
 
     Returns:
         The CompiledProgram.
@@ -331,6 +334,8 @@ def compile_program(
         path = root / "programs" / f"{name}-{key[:40]}.bin"
     stored = _read(path) if path is not None else None
     if stored is None:
+        if on_compile is not None:
+            on_compile()
         box = {}
 
         def flat(*flat_leaves):
@@ -371,6 +376,8 @@ def compile_program(
     hit = compiled is not None
     if compiled is None:
         if lowered is None:
+            if on_compile is not None:
+                on_compile()
             lowered = jax.jit(exported.call).lower(*leaves)
         options = {**(compiler_options or {}), **_upgrade.QUICK_OPTIONS} if quick else compiler_options
         compiled, hit = _xla_compile(lowered, options)

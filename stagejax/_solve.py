@@ -9,7 +9,9 @@ mesh, and reports how well the problem's constraints hold on that independent tr
 from __future__ import annotations
 
 import concurrent.futures
+import threading
 import time
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -89,6 +91,7 @@ def solve(
     guess: Array | None = None,
     *,
     throw: bool = False,
+    meanwhile: Callable[[TranscribedProblem, np.ndarray], None] | None = None,
 ) -> OCPSolution:
     """Solve a multi-phase optimal control problem.
 
@@ -98,6 +101,10 @@ def solve(
         solver: default `ESGRA()`.
         guess: initial decision vector; default the forward simulation of the laws' guesses.
         throw: raise a RuntimeError with the solver's status message when it does not converge.
+        meanwhile: `meanwhile(tp, z0)` is called with the transcribed problem and the guess when the
+            solve's program is being compiled (not when it is loaded from the cache), in this thread,
+            once the guess is ready and before the solve runs: the time to get the programs the caller
+            will run on the solution, from arrays of the same structure (the command line's tables).
 
     The compiled solve is not itself differentiable: for derivatives of the optimum with respect to the
     problem's numbers, call `stagejax.solve_transcribed(tp, z0)` inside `jax.grad` / `jax.jacfwd`, with
@@ -121,15 +128,26 @@ def solve(
     # on a cold start the two compiles overlap.
     stand_in = np.zeros(tp.layout.size)
     options = compiler_options()
+    compiling = threading.Event()
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         # quick: a first solve of this structure runs on quickly compiled code while the full compile
         # is done in the background for later runs (stagejax/_upgrade.py).
         pending = pool.submit(
-            compile_program, "solve", _run, tp, stand_in, solver, compiler_options=options, quick=True
+            compile_program,
+            "solve",
+            _run,
+            tp,
+            stand_in,
+            solver,
+            compiler_options=options,
+            quick=True,
+            on_compile=compiling.set,
         )
         with recorded_programs(programs):
             z0 = tp.guess() if guess is None else np.asarray(guess, dtype=float)
         check_guess(tp, z0)  # a non-finite guess: ValueError naming the phase, before compiling (_checks.py)
+        if meanwhile is not None and compiling.is_set() and not pending.done() and z0.shape == stand_in.shape:
+            meanwhile(tp, z0)
         program = pending.result()
     programs.append(record_of(program))
     if z0.shape != stand_in.shape:

@@ -157,6 +157,7 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False, ma
     from . import _cache
     from ._solve import simulate
     from .report import summarize
+    from .report.json_io import compile_summary_programs
 
     programs: list = []
     with _cache.recorded_programs(programs):
@@ -174,8 +175,15 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False, ma
             f"{', ' + ', '.join(limits) if limits else ''} ...",
             flush=True,
         )
+        # While the solve's program compiles, the summary's programs are compiled on the guess.
         solution = solve_vlm1(
-            scenario, transcription, segments, data=data, free_attitude=free_attitude, problem=problem
+            scenario,
+            transcription,
+            segments,
+            data=data,
+            free_attitude=free_attitude,
+            problem=problem,
+            meanwhile=lambda tp, z: compile_summary_programs(tp, z, data),
         )
         resim = simulate(solution.problem, solution)
         summary = summarize(solution, scenario, transcription, data=data, resim=resim)

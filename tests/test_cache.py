@@ -156,9 +156,11 @@ def test_fresh_process_loads_every_program_with_identical_results(tmp_path):
     cold = _cli(cache, tmp_path, "cold")
     warm = _cli(cache, tmp_path, "warm")
     assert {p["source"] for p in cold["programs"]} <= {"compiled", "traced"}
-    assert {p["name"]: p["source"] for p in warm["programs"]} == {
-        p["name"]: "loaded" for p in cold["programs"]
-    }
+    # The cold run also compiled the decision vector's unpacking, to compile the summary's programs on
+    # the guess while the solve's program compiled; the warm run loads the solve's program and has no use
+    # for it.
+    assert {p["name"] for p in cold["programs"]} - {p["name"] for p in warm["programs"]} == {"unpack"}
+    assert {p["source"] for p in warm["programs"]} == {"loaded"}
     assert {"simulate", "solve"} <= {p["name"] for p in warm["programs"]}
     # The same program on the same machine: bit-identical, not merely close.
     assert warm["payload_kg"] == cold["payload_kg"]
@@ -248,12 +250,15 @@ def _refused(x):
 
 def test_memoized_results_come_from_memory_then_disk_and_errors_are_raised_as_themselves():
     x = np.arange(3.0)
+    key = _cache.fingerprint("doubled", _doubled, (x,), None, values=True)
+    path = _cache.enable_cache() / "memo" / f"doubled-{key[:40]}.pkl"
+    # The value an earlier run of this test planted in the suite's cache (below) goes first.
+    path.unlink(missing_ok=True)
+    _cache._memo.clear()
     first = _cache.memoized("doubled", _doubled, x)
     np.testing.assert_array_equal(first, [0.0, 2.0, 4.0])
     assert _cache.memoized("doubled", _doubled, x) is first  # this process: the same object
-    (path,) = (_cache.enable_cache() / "memo").glob(
-        f"doubled-{_cache.fingerprint('doubled', _doubled, (x,), None, values=True)[:40]}.pkl"
-    )
+    assert path.exists()
     # Another process finds the entry on disk: a planted value proves it is read, not recomputed.
     path.write_bytes(zlib.compress(pickle.dumps(("from disk",))))
     _cache._memo.clear()

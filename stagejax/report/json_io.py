@@ -151,12 +151,49 @@ def load_histories(problem, resim, p) -> dict[str, list[np.ndarray]]:
     Returns:
         {"t_s": [...], "q_pa": [...], "axial_g": [...]}, one (k,) array per phase.
     """
-    from .._cache import compile_program
-
-    args = (problem, list(resim.phases), p)
-    loads = jax.tree.map(np.asarray, compile_program("ascent_loads", _loads, *args)(*args))
+    loads = jax.tree.map(np.asarray, _loads_program(problem, resim, p)(problem, list(resim.phases), p))
     loads["t_s"] = [np.asarray(h.t) for h in resim.phases]
     return loads
+
+
+def _loads_program(problem, resim, p):
+    from .._cache import compile_program
+
+    return compile_program("ascent_loads", _loads, problem, list(resim.phases), p)
+
+
+def _summary_args(data, traj, resim) -> tuple:
+    return (data, traj.p, traj.phases[-1].x[-1], resim.phases[-1].x[-1])
+
+
+def _unpack(tp, z):
+    return tp.unpack(z)
+
+
+def compile_summary_programs(tp, z, data=None) -> None:
+    """Get the compiled programs `summarize` runs on a solution, from a decision vector `z` of its layout.
+
+    The command line calls it with the guess while the solve's program compiles (`solve(...,
+    meanwhile=)`): the re-simulation (of the guess; its integration is the guess's program), the summary
+    numbers and the load histories are then compiled while the other core is busy, not after the solve.
+    The programs depend on the structure of their arguments only, so the solution's values find them.
+    """
+    from .._cache import compile_program
+    from .._solve import simulate
+
+    problem = tp.problem
+    if data is None:
+        data = _problem_data(problem) or _packaged_data()
+    traj = compile_program("unpack", _unpack, tp, z)(tp, z)
+    resim = simulate(problem, traj)
+    compile_program("vlm1_summary", _summary_numbers, *_summary_args(data, traj, resim))
+    _loads_program(problem, resim, traj.p)
+
+
+def _packaged_data():
+    from ..scenarios.vehicle_data import load_vehicle_data
+
+    return load_vehicle_data()
 
 
 def _problem_data(problem):
@@ -198,7 +235,7 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
     if resim is None:
         resim = simulate(problem, solution)
     traj = solution.trajectory
-    args = (data, traj.p, traj.phases[-1].x[-1], resim.phases[-1].x[-1])
+    args = _summary_args(data, traj, resim)
     from .._cache import compile_program
 
     numbers = compile_program("vlm1_summary", _summary_numbers, *args)(*args)

@@ -136,6 +136,7 @@ def solve_vlm1(
     max_q: float | None = None,
     max_axial_g: float | None = None,
     guess=None,
+    meanwhile=None,
 ):
     """Solve one VLM-1 case from the default guess (or a given decision vector).
 
@@ -151,6 +152,7 @@ def solve_vlm1(
         max_axial_g: axial load-factor limit [-], or None (see `vlm1_problem`).
         guess: initial decision vector of this mesh (e.g. `solution.z` of the same case without limits,
             whose decision vector has the same layout); default the forward-simulated guess.
+        meanwhile: called as `meanwhile(tp, z0)` while the solve's program compiles (see `stagejax.solve`).
 
     Returns:
         OCPSolution (see `stagejax.solve`).
@@ -166,7 +168,7 @@ def solve_vlm1(
         )
     solver = vlm1_solver() if solver is None else solver
     method = vlm1_transcription(transcription, segments, has_limits(problem))
-    return solve(problem, method, solver, guess=guess)
+    return solve(problem, method, solver, guess=guess, meanwhile=meanwhile)
 
 
 def vlm1_solver():
