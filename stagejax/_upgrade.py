@@ -1,13 +1,13 @@
 """Quick compiles now, full compiles in the background: the two tiers of a stored program's executable.
 
-XLA's CPU compile of an ESGRA solve is mostly LLVM's work, and at LLVM optimisation level 0 it takes less
-than half as long, for code that runs a few times slower (benchmarks/results/2026-12-24-quick-tier.md).
+XLA's CPU compile of an ESGRA solve is mostly LLVM's work, and at LLVM optimisation level 0 it takes
+40-50 % less time, for code that runs a few times slower (benchmarks/results/2026-12-24-quick-tier.md).
 For a program met for the first time, the answer comes sooner from the quick code: `compile_program(...,
 quick=True)` compiles it at level 0 (the quick tier), stores that executable beside the stored program,
 and asks for an upgrade. One background process per cache directory (`main` below, at the lowest CPU
-priority) compiles each requested program with the options the caller asked for (the
-full tier) and stores that executable; later runs load it, and a process that still holds the quick one
-swaps it in at its next call for the program (`stagejax._cache.compile_program`).
+priority) compiles each requested program with the options the caller asked for (the full tier) and
+stores that executable; later runs load it, and a process that still holds the quick one swaps it in at
+its next `compile_program` of the program (stagejax/_cache.py).
 
 The files, in the cache's `programs/`:
 - `NAME-KEY.upgrade`: a request (JSON: the stored program, the executable to write, the options, the
