@@ -11,8 +11,11 @@ Two layers, both in one cache directory:
   trace reads (the static structure, Python numbers, option objects), the code of the functions involved,
   the stagejax source and the versions of its libraries. Numbers held in arrays (vehicle data, targets,
   grid values) are arguments, not part of the key: one program serves every data file of one structure.
-  Beside it lies its XLA executable (`.exe`, for one backend, device kind and host CPU), loaded directly:
-  going through JAX's cache would lower the stored program again and hash it to find the same bytes.
+  Beside it lies its XLA executable (`.exe`, for one backend, device kind and host CPU, in
+  stagejax/_executables.py), loaded directly: going through JAX's cache would lower the stored program
+  again and hash it to find the same bytes. A program asked for with `quick=True` gets a quick-tier
+  executable first, compiled at LLVM level 0, and its full one from a background worker
+  (stagejax/_upgrade.py).
   Without a usable `.exe` the stored program is lowered and compiled (or found in `xla/`). Only an
   executable compiled in this process can be written (one JAX loaded from `xla/` serialises without its
   kernels), so a program whose key changed while its XLA program did not (a stagejax edit that leaves
