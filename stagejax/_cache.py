@@ -293,6 +293,7 @@ def compile_program(
     store: bool = True,
     quick: bool = False,
     on_compile: Callable[[], None] | None = None,
+    on_traced: Callable[[], None] | None = None,
 ) -> CompiledProgram:
     """Compile `fn(*args)` once per structure, through the stored programs and JAX's cache.
 
@@ -311,6 +312,8 @@ def compile_program(
             For programs a process runs a few times (a single solve), not for a sweep's many cases.
         on_compile: called (in this thread) as soon as it is known that the program is not loaded from
             the stored programs: it is traced, and its XLA executable compiled or found in JAX's cache.
+        on_traced: called (in this thread) once the work that holds Python's GIL for long is over: before
+            the XLA compile of a traced program, or once a stored program is read.
 
     Returns:
         The CompiledProgram.
@@ -367,6 +370,8 @@ def compile_program(
         exported, out = stored
         lowered = None
     lower_s = time.perf_counter() - t
+    if stored is not None and on_traced is not None:
+        on_traced()
     t = time.perf_counter()
     executables = path is not None and _state["executables"]
     compiled = _read_executable(_executable_path(path)) if stored is not None and executables else None
@@ -383,6 +388,8 @@ def compile_program(
                 on_compile()
             lowered = jax.jit(exported.call).lower(*leaves)
         options = {**(compiler_options or {}), **_upgrade.QUICK_OPTIONS} if quick else compiler_options
+        if stored is None and on_traced is not None:
+            on_traced()
         compiled, hit = _xla_compile(lowered, options)
         # Only an executable compiled here is written: one JAX loaded from its cache serialises without
         # its kernels.

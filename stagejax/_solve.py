@@ -125,10 +125,10 @@ def solve(
     programs = []
     # The solve's program depends on the guess's shape only: it is got (traced and compiled, or loaded)
     # in a second thread while this one simulates the guess. XLA compiles without holding the GIL, so
-    # on a cold start the two compiles overlap.
+    # on a cold start the guess's trace and compile overlap the solve's compile.
     stand_in = np.zeros(tp.layout.size)
     options = compiler_options()
-    compiling = threading.Event()
+    compiling, traced = threading.Event(), threading.Event()
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         # quick: a first solve of this structure runs on quickly compiled code while the full compile
         # is done in the background for later runs (stagejax/_upgrade.py).
@@ -142,7 +142,13 @@ def solve(
             compiler_options=options,
             quick=True,
             on_compile=compiling.set,
+            on_traced=traced.set,
         )
+        # A trace is Python holding the GIL: the guess's own trace beside the solve's would slow the one
+        # the answer waits for. So the guess starts once the solve's program is traced (XLA compiles
+        # without the GIL) or its stored program read.
+        while not traced.wait(0.05) and not pending.done():
+            pass
         with recorded_programs(programs):
             z0 = tp.guess() if guess is None else np.asarray(guess, dtype=float)
         check_guess(tp, z0)  # a non-finite guess: ValueError naming the phase, before compiling (_checks.py)
