@@ -141,16 +141,16 @@ def _place(rows, z0, shard: bool):
     return jnp.asarray(rows, dtype=float), jnp.asarray(z0, dtype=float)
 
 
-def _compiled(name: str, fun, *args, kind: str, store: bool = True):
+def _compiled(name: str, fun, *args, kind: str, store: bool = True, **hooks):
     # Programs go through stagejax's cache (stagejax._cache): within a process a second sweep of the same
     # configuration reuses the executable, across processes the stored program is loaded. A stored
     # program is lowered for one device, so a batch sharded over several is kept in memory only. One
     # case compiles like a single solve, a vmapped batch with XLA's defaults (stagejax/nlp/_compile.py).
-    program = compile_program(name, fun, *args, compiler_options=compiler_options(kind), store=store)
+    program = compile_program(name, fun, *args, compiler_options=compiler_options(kind), store=store, **hooks)
     return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
-def compile_case(family: AbstractFamily, row, z0, solver: ESGRA):
+def compile_case(family: AbstractFamily, row, z0, solver: ESGRA, quick: bool = False, on_traced=None):
     """Compile one case of `family`.
 
     Arguments:
@@ -158,12 +158,17 @@ def compile_case(family: AbstractFamily, row, z0, solver: ESGRA):
         row: (len(family.names()),) a case's values (`family.row(...)`; only its shape matters here).
         z0: (n,) start.
         solver: ESGRA options.
+        quick: the quick tier where the program is compiled (stagejax/_upgrade.py): for a sweep of a few
+            cases, which run a few times slower on it.
+        on_traced: called once the program is traced (see `stagejax._cache.compile_program`).
 
     Returns:
         (run, compile_s): `run(row, z0)` solves the case at `row` from `z0` (a CaseResult).
     """
     row, z0 = jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float)
-    program, seconds = _compiled("sweep_case", _case, family, row, z0, solver, kind="solve")
+    program, seconds = _compiled(
+        "sweep_case", _case, family, row, z0, solver, kind="solve", quick=quick, on_traced=on_traced
+    )
 
     def run(row, z0):
         return program(family, jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float), solver)

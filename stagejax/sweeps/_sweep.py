@@ -20,6 +20,7 @@ import itertools
 import json
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -39,6 +40,10 @@ from ._table import OUTPUT, case_table, table_columns, write_tables
 _FORMAT = 2  # bump when the stored batch layout changes: it enters the key, so old checkpoints are ignored
 WARM_STARTS = ("auto", "nominal", "chain", "guess")
 RUNNERS = ("auto", "vmap", "threads")
+# A threads-runner sweep of at most this many cases gets its case program on the quick tier (LLVM level 0,
+# stagejax/_upgrade.py): on VLM-1 the quick compile saves several seconds and costs about half a second
+# per case, on two threads (benchmarks/results/2026-12-24-quick-tier.md).
+QUICK_CASES = 16
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,15 +190,22 @@ def resolve_runner(runner: str, shard: bool = True) -> str:
     return "threads" if jax.default_backend() == "cpu" and one_device else "vmap"
 
 
-def _base_solve(family, base, solver, folder, write):
+def _base_solve(family, base, solver, folder, write, quick=False):
     stored = load(folder / "base.npz") if folder is not None else None
     seconds = 0.0
     if stored is None:
         nominal_row = family.row()
         # The case's program depends on the guess's shape only: it is got (compiled, or loaded from the
-        # cache) in a second thread while this one simulates the guess (XLA releases the GIL).
+        # cache) in a second thread while this one simulates the guess (XLA releases the GIL); the guess
+        # starts once the program is traced, as in `stagejax.solve`, so that the two traces do not share
+        # the GIL.
+        traced = threading.Event()
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            pending = pool.submit(compile_case, family, nominal_row, np.zeros(base.layout.size), solver)
+            pending = pool.submit(
+                compile_case, family, nominal_row, np.zeros(base.layout.size), solver, quick, traced.set
+            )
+            while not traced.wait(0.05) and not pending.done():
+                pass
             guess = base.guess()
             run, seconds = pending.result()
         stored = {k: v for k, v in flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
@@ -379,7 +391,10 @@ def sweep(
         nominal_record: dict[str, float] = {}
         if isinstance(warm_start, str) and warm_start in ("nominal", "chain"):
             if exchange is None or exchange.lead:
-                z_start, nominal_record, seconds = _base_solve(family, base, solver, folder, write)
+                # A sweep of a few cases on the threads runner solves them on the quick tier: its saved
+                # compile outweighs their slower solves (stagejax/_upgrade.py).
+                quick = runner == "threads" and n_cases <= QUICK_CASES
+                z_start, nominal_record, seconds = _base_solve(family, base, solver, folder, write, quick)
                 compile_s += seconds
             if exchange is not None:
                 start = exchange.share(
