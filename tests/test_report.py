@@ -201,3 +201,21 @@ def test_figure_worker_that_cannot_start_leaves_the_figures_to_this_process(tmp_
     worker.close()
     assert [p.name for p in paths] == ["case_optimality.png", "case_payload_history.png"]
     assert all(p.stat().st_size > 5000 for p in paths)
+
+
+def test_solve_time_row_says_whether_it_ran_on_quick_code():
+    def row(programs):
+        text = case_report({**_summary(), "programs": programs})
+        return next(line for line in text.splitlines() if "solve time" in line)
+
+    quick = [{"name": "solve", "source": "compiled", "seconds": 7.0, "tier": "quick"}]
+    full = [{"name": "solve", "source": "loaded", "seconds": 1.0, "tier": "full"}]
+    assert row(quick).startswith("solve time [s], quick code")
+    assert row(full).startswith("warm solve time [s]")
+    assert row([]).startswith("warm solve time [s]")
+    program_row = next(
+        line
+        for line in case_report({**_summary(), "programs": quick}).splitlines()
+        if "program solve" in line
+    )
+    assert "compiled, quick (7.00 s)" in program_row

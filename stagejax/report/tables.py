@@ -167,7 +167,7 @@ def solver_table(summary: Mapping[str, Any]) -> str:
         ("cycles", summary["cycles"], _num(_paper_cycles(summary), "d")),
         ("converged", "yes" if summary["converged"] else "NO", "yes"),
         ("compile time [s]", _num(summary["compile_s"]), "-"),
-        ("warm solve time [s]", _num(summary["solve_s"], ".2f"), "-"),
+        (_solve_time_label(summary), _num(summary["solve_s"], ".2f"), "-"),
         ("launch yaw [deg]", _launch_yaw(summary), "-"),
     ]
     for program in summary.get("programs", ()):
@@ -306,3 +306,11 @@ def markdown_table(summaries: Sequence[Mapping[str, Any]]) -> str:
         "controls minus the target.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _solve_time_label(summary: Mapping[str, Any]) -> str:
+    # A first solve of its structure runs on the quick tier's code (stagejax/_upgrade.py), a few times
+    # slower than the full program later runs load: the label says which the time is of.
+    programs = summary.get("programs", ())
+    quick = any(p["name"] == "solve" and p.get("tier") == "quick" for p in programs)
+    return "solve time [s], quick code" if quick else "warm solve time [s]"
