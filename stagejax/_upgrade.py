@@ -91,6 +91,8 @@ def _take(lock: Path) -> bool:
 
 
 def _start_worker(folder: Path) -> None:
+    if not sys.executable:  # an embedded interpreter: no Python to start; the quick code stays in use
+        return
     lock = folder / LOCK
     if not _take(lock):
         if _holder_alive(lock):
