@@ -47,10 +47,7 @@ print(json.dumps({"payload_kg": float(sol.trajectory.p["kc"]) * 100.0, "cycles":
 """
 
 
-UPGRADES: list[float] = []
-
-
-def _run(argv: list[str], cache: str, cwd: Path) -> tuple[float, str]:
+def _run(argv: list[str], cache: str, cwd: Path) -> tuple[float, str, float]:
     env = {**os.environ, "STAGEJAX_CACHE_DIR": cache, "MPLBACKEND": "Agg"}
     t = time.perf_counter()
     proc = subprocess.run(argv, env=env, cwd=cwd, capture_output=True, text=True, check=False)
@@ -63,16 +60,18 @@ def _run(argv: list[str], cache: str, cwd: Path) -> tuple[float, str]:
     t = time.perf_counter()
     if Path(cache, "programs").exists() and not _upgrade.wait(cache, 900):
         raise RuntimeError(f"the background upgrades in {cache} did not finish in 900 s")
-    UPGRADES.append(time.perf_counter() - t)
-    return seconds, proc.stdout
+    return seconds, proc.stdout, round(time.perf_counter() - t, 1)
 
 
 def _cli(cache: str, work: Path) -> dict:
     out = work / "cli"
-    seconds, _ = _run([sys.executable, "-m", "stagejax", "solve", "vlm1", "--out", str(out)], cache, work)
+    seconds, _, upgrade_s = _run(
+        [sys.executable, "-m", "stagejax", "solve", "vlm1", "--out", str(out)], cache, work
+    )
     record = json.loads((out / "vlm1_1_collocation.json").read_text())
     return {
         "wall_s": seconds,
+        "background_upgrade_s": upgrade_s,
         "payload_kg": record["payload_kg"],
         "cycles": record["cycles"],
         "compile_s": record["compile_s"],
@@ -82,25 +81,26 @@ def _cli(cache: str, work: Path) -> dict:
 
 
 def _library(cache: str, work: Path) -> dict:
-    seconds, stdout = _run([sys.executable, "-c", LIBRARY], cache, work)
+    seconds, stdout, upgrade_s = _run([sys.executable, "-c", LIBRARY], cache, work)
     record = json.loads(stdout.strip().splitlines()[-1])
     record["programs"] = {name: f"{source}, {tier}" for name, source, _, tier in record["programs"]}
-    return {"wall_s": seconds, **record}
+    return {"wall_s": seconds, "background_upgrade_s": upgrade_s, **record}
 
 
 def _sweep(cache: str, work: Path) -> dict:
     argv = [sys.executable, "-m", "stagejax", "sweep", "vlm1", "--scenario", "2"]
     argv += ["--grid", "r2=0.12:0.15:2", "--grid", "ms02=350:420:2", "--batch", "4"]
     argv += ["--out", str(work / f"sweep-{time.monotonic_ns()}"), "--no-figures"]
-    seconds, stdout = _run(argv, cache, work)
+    seconds, stdout, upgrade_s = _run(argv, cache, work)
     summary = [line for line in stdout.splitlines() if "cases converged" in line]
-    return {"wall_s": seconds, "summary": summary[-1] if summary else stdout[-300:]}
+    summary = summary[-1] if summary else stdout[-300:]
+    return {"wall_s": seconds, "background_upgrade_s": upgrade_s, "summary": summary}
 
 
 def _peer(cache: str, work: Path) -> dict:
     out = work / "peer.json"
     argv = [sys.executable, str(HERE / "peers" / "casadi_vlm1.py"), "--scenario", "1", "--segments", "20"]
-    seconds, _ = _run([*argv, "--guess", "own", "--repeats", "1", "--json", str(out)], cache, work)
+    seconds, _, _ = _run([*argv, "--guess", "own", "--repeats", "1", "--json", str(out)], cache, work)
     record = json.loads(out.read_text())
     return {
         "wall_s": seconds,
@@ -132,7 +132,6 @@ def main(argv=None) -> dict:
             for k in range(args.repeats):
                 cache = str(work / f"cache-{job}-{k}")  # empty: a cold start
                 runs["cold"].append(JOBS[job](cache, work))
-                runs["cold"][-1]["background_upgrade_s"] = round(UPGRADES[-1], 1)
                 if job != "peer":  # the peer caches nothing
                     runs["warm"].append(JOBS[job](cache, work))
             results[job] = runs

@@ -416,6 +416,21 @@ def compile_program(
     return _record(program)
 
 
+def submit_traced(pool, get: Callable, *args, **kwargs):
+    """Run `get(*args, on_traced=..., **kwargs)` in the executor `pool` and return its future once the
+    program is traced (or `get` has ended).
+
+    `get` is `compile_program`, or a function that hands `on_traced` to it. A trace is Python holding the
+    GIL, so work started beside it in this thread (the guess's own trace) would slow it down; work started
+    after it overlaps the XLA compile, which runs without the GIL.
+    """
+    traced = threading.Event()
+    future = pool.submit(get, *args, on_traced=traced.set, **kwargs)
+    future.add_done_callback(lambda _: traced.set())
+    traced.wait()
+    return future
+
+
 def memoized(name: str, fn: Callable, *args):
     """`fn(*args)` for a result decided by the arguments alone, kept in the cache directory (`memo/`).
 

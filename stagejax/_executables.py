@@ -147,4 +147,4 @@ def upgrade_program(path: Path, exe: Path, options: dict | None) -> None:
     _write_executable(exe, compiled, exported)
     if not exe.exists():
         raise RuntimeError("the executable could not be stored")
-    exe.with_name(exe.stem + "-quick.exe").unlink(missing_ok=True)
+    _executable_path(path, quick=True).unlink(missing_ok=True)

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._cache import compile_program, program_records, record_of, recorded_programs
+from ._cache import compile_program, program_records, record_of, recorded_programs, submit_traced
 from ._checks import check_data, check_guess
 from ._differentiate import solve_transcribed
 from .nlp import ESGRA, compiler_options
@@ -128,11 +128,13 @@ def solve(
     # on a cold start the guess's trace and compile overlap the solve's compile.
     stand_in = np.zeros(tp.layout.size)
     options = compiler_options()
-    compiling, traced = threading.Event(), threading.Event()
+    compiling = threading.Event()
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         # quick: a first solve of this structure runs on quickly compiled code while the full compile
-        # is done in the background for later runs (stagejax/_upgrade.py).
-        pending = pool.submit(
+        # is done in the background for later runs (stagejax/_upgrade.py). The guess starts once the
+        # solve's program is traced or its stored program read, so that the two traces do not share the GIL.
+        pending = submit_traced(
+            pool,
             compile_program,
             "solve",
             _run,
@@ -142,13 +144,7 @@ def solve(
             compiler_options=options,
             quick=True,
             on_compile=compiling.set,
-            on_traced=traced.set,
         )
-        # A trace is Python holding the GIL: the guess's own trace beside the solve's would slow the one
-        # the answer waits for. So the guess starts once the solve's program is traced (XLA compiles
-        # without the GIL) or its stored program read.
-        while not traced.wait(0.05) and not pending.done():
-            pass
         with recorded_programs(programs):
             z0 = tp.guess() if guess is None else np.asarray(guess, dtype=float)
         check_guess(tp, z0)  # a non-finite guess: ValueError naming the phase, before compiling (_checks.py)

@@ -182,18 +182,20 @@ def compile_summary_programs(tp, z, data=None) -> None:
     from .._solve import simulate
 
     problem = tp.problem
-    if data is None:
-        data = _problem_data(problem) or _packaged_data()
+    data = _vehicle_data(problem, data)
     traj = compile_program("unpack", _unpack, tp, z)(tp, z)
     resim = simulate(problem, traj)
     compile_program("vlm1_summary", _summary_numbers, *_summary_args(data, traj, resim))
     _loads_program(problem, resim, traj.p)
 
 
-def _packaged_data():
+def _vehicle_data(problem, data=None):
+    """`data`, else the vehicle data the problem's constraints were built from, else the packaged data."""
     from ..scenarios.vehicle_data import load_vehicle_data
 
-    return load_vehicle_data()
+    if data is None:
+        data = _problem_data(problem)
+    return load_vehicle_data() if data is None else data
 
 
 def _problem_data(problem):
@@ -225,13 +227,9 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         (`resim_max_q_pa`, `resim_max_axial_g`, `..._time_s`).
     """
     from .._solve import history_arrays, simulate
-    from ..scenarios.vehicle_data import load_vehicle_data
 
     problem = solution.problem
-    if data is None:
-        data = _problem_data(problem)
-    if data is None:
-        data = load_vehicle_data()
+    data = _vehicle_data(problem, data)
     if resim is None:
         resim = simulate(problem, solution)
     traj = solution.trajectory

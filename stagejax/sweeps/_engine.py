@@ -150,7 +150,7 @@ def _compiled(name: str, fun, *args, kind: str, store: bool = True, **hooks):
     return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
-def compile_case(family: AbstractFamily, row, z0, solver: ESGRA, quick: bool = False, on_traced=None):
+def compile_case(family: AbstractFamily, row, z0, solver: ESGRA, quick: bool = False, *, on_traced=None):
     """Compile one case of `family`.
 
     Arguments:

@@ -20,7 +20,6 @@ import itertools
 import json
 import os
 import sys
-import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -29,7 +28,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .._cache import fingerprint
+from .._cache import fingerprint, submit_traced
 from ..nlp import ESGRA, Status, status_code, status_message
 from ._batches import CaseQueue, Store, default_workers, flatten_result, load, write_atomic
 from ._distributed import Exchange
@@ -199,13 +198,10 @@ def _base_solve(family, base, solver, folder, write, quick=False):
         # cache) in a second thread while this one simulates the guess (XLA releases the GIL); the guess
         # starts once the program is traced, as in `stagejax.solve`, so that the two traces do not share
         # the GIL.
-        traced = threading.Event()
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            pending = pool.submit(
-                compile_case, family, nominal_row, np.zeros(base.layout.size), solver, quick, traced.set
+            pending = submit_traced(
+                pool, compile_case, family, nominal_row, np.zeros(base.layout.size), solver, quick
             )
-            while not traced.wait(0.05) and not pending.done():
-                pass
             guess = base.guess()
             run, seconds = pending.result()
         stored = {k: v for k, v in flatten_result(run(nominal_row, guess)).items() if "multipliers" not in k}
