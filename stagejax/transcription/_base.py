@@ -18,6 +18,7 @@ import numpy as np
 from jax import Array
 
 from ..problem._controls import controls_at_points
+from ..problem._pointwise import pointwise
 from ..problem._problem import Problem, at_points_by_group
 from ._grid import Decoded
 from ._path import PathPoints
@@ -93,5 +94,7 @@ def state_path_states(problem: Problem, d: Decoded) -> list[tuple[Array, Array, 
 
 
 def eval_dynamics(problem: Problem, groups, ts: list, xs: list, us: list, p: dict) -> list:
-    """Dynamics at many points of every phase: per phase, times (k,), states (k, n), controls (k, m)."""
-    return at_points_by_group(problem, groups, lambda dyn, t, x, u: dyn(t, x, u, p), ts, xs, us)
+    """Dynamics at many points of every phase: per phase, times (k,), states (k, n), controls (k, m).
+
+    Large dynamics are differentiated point by point (`stagejax.problem._pointwise.pointwise`)."""
+    return at_points_by_group(problem, groups, lambda dyn, t, x, u: pointwise(dyn, t, x, u, p), ts, xs, us)

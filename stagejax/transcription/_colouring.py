@@ -7,10 +7,12 @@ static parameters. A path point's rows depend likewise on the state points that 
 the law parameters read at its time. From these patterns (index bookkeeping on the Grid, not probing) the
 columns are coloured greedily so that no two columns of one colour share a row; the local rows' Jacobian
 is then K forward-mode products (K = number of colours, about 2n plus the few global columns, instead of
-all ~ P (N + 1) n columns), gathered back into a dense array. Boundary rows (continuity, boundary
-conditions, the problem's equalities and inequalities) depend only on the first and last state point of
-each phase and the law parameters read at the phase ends: their Jacobian is forward mode over that
-short list of columns alone.
+all ~ P (N + 1) n columns), gathered back into a dense array. Inside those products a large dynamics or
+path function is differentiated through its own Jacobian in its few point inputs (1 + n + m + the static
+parameters, fewer than K), applied to the K tangents (stagejax/problem/_pointwise.py). Boundary rows
+(continuity, boundary conditions, the problem's equalities and inequalities) depend only on the first and
+last state point of each phase and the law parameters read at the phase ends: their Jacobian is forward
+mode over that short list of columns alone.
 
 The Gram structure (stagejax/nlp/_gram.py) takes the rows local to the mesh in mesh order: per segment,
 its defect rows, then the path equality and the path inequality rows of the path points assigned to it

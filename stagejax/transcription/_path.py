@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problem._path import has_path_eq, has_path_ineq, path_eq_values, path_rows, path_sizes
+from ..problem._pointwise import pointwise
 from ..problem._problem import at_points_by_group, structure_groups
 
 
@@ -93,7 +94,7 @@ def _values(tp, z, which: str):
     groups = structure_groups({i: members[i] for i in phases})
 
     def rows(member, t, x, u):
-        return (member.eq if which == "eq" else member.ineq)(t, x, u, d.p)
+        return pointwise(member.eq if which == "eq" else member.ineq, t, x, u, d.p)
 
     points = [[s[k] for s in states] for k in range(3)]
     values = at_points_by_group(prob, groups, rows, *points, members=members)
