@@ -540,9 +540,13 @@ def test_continued_cases_of_a_batch_follow_their_single_solves():
         _assert_case_follows(sols, i, single)
         assert int(sols.stages[i]) == int(single.stages)
     np.testing.assert_array_equal(np.asarray(sols.success), np.asarray(level) < 100)
-    # Cases 1 and 2 reached the optimum by continuation; 4 and 5 tried it and failed. (Case 3 restores
-    # directly, to HS71's other KKT point, f = 27.146, with bounds on x1 and x2 active.)
-    np.testing.assert_array_equal(np.asarray(sols.stages) > 0, [False, True, True, False, True, True])
+    # Case 0 restores directly; cases 1 and 2 reached the optimum by continuation; 4 and 5 tried it and
+    # failed. Case 3 sits on the edge, and which side it takes depends on the CPU's round-off: on some
+    # machines its first restoration succeeds, to HS71's other KKT point (f = 27.146, bounds on x1 and x2
+    # active), on others it fails and the continuation takes it to the optimum in 3 stages. Either way it
+    # ends as its single solve (checked above).
+    continued = np.asarray(sols.stages) > 0
+    np.testing.assert_array_equal(continued[[0, 1, 2, 4, 5]], [False, True, True, True, True])
     for i in (1, 2):
         assert _close_to_optimum(float(sols.objective[i]), f_star)
 

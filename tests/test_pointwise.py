@@ -148,3 +148,19 @@ def test_pointwise_uses_the_rule_only_for_large_functions():
     # Either way the value and the derivative are those of the function.
     tangent = jax.jvp(lambda v: pointwise(DYN, t[0], v, u[0], p), (x[0],), (x[0] * 1e-3,))[1]
     _close(tangent, jax.jvp(lambda v: DYN(t[0], v, u[0], p), (x[0],), (x[0] * 1e-3,))[1])
+
+
+def test_a_closure_over_traced_values_is_evaluated_plainly():
+    # A Python closure hides its traced values from the PyTree the rule differentiates; differentiating in
+    # them must still work (the closure is evaluated without the rule).
+    (t, x, u, p), _ = _tangents()
+
+    def payload(scale, rule):
+        def f(t, x, u, p):
+            return DYN(t, x * scale, u, p)
+
+        return jnp.sum((pointwise(f, t[0], x[0], u[0], p) if rule else f(t[0], x[0], u[0], p)) / x[0])
+
+    grads = [jax.jit(jax.grad(lambda s, r=r: payload(s, r)))(1.0001) for r in (True, False)]
+    assert np.isfinite(float(grads[1])) and float(grads[1]) != 0.0
+    _close(grads[0], grads[1])

@@ -103,8 +103,10 @@ def _operations(jaxpr) -> int:
     return total
 
 
-def _size(f, args) -> int:
-    """Operations of `f(*args)`, traced once per structure (the PyTree and the shapes of its arrays)."""
+def _size(f, args) -> int | None:
+    """Operations of `f(*args)`, traced once per structure (the PyTree and the shapes of its arrays); None
+    where f closes over traced values (they are not among its leaves, so the rule could not carry their
+    tangents)."""
     arrays, static = eqx.partition((f, args), eqx.is_array)
     specs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), arrays)
     leaves, treedef = jax.tree.flatten(specs)
@@ -121,14 +123,23 @@ def _size(f, args) -> int:
         g, a = eqx.combine(arrays, static)
         return g(*a)
 
-    size = _operations(jax.make_jaxpr(call)(specs).jaxpr)
+    closed = jax.make_jaxpr(call)(specs)
+    if any(isinstance(c, jax.core.Tracer) for c in closed.consts):
+        return None  # not remembered: a later call of the same function may close over concrete values
+    size = _operations(closed.jaxpr)
     if key is not None:
         _SIZES[key] = size
     return size
 
 
 def pointwise(f, *args):
-    """`f(*args)` at one point: through `point_value` where f is large (`MIN_OPERATIONS`), else plainly."""
-    if _size(f, args) >= MIN_OPERATIONS:
+    """`f(*args)` at one point: through `point_value` where f is large (`MIN_OPERATIONS`), else plainly.
+
+    A function that closes over traced values (a Python closure inside a jitted or differentiated
+    function) is evaluated plainly: those values are not among its PyTree leaves, so the rule could not
+    carry their tangents. An `eqx.Module` that holds them as fields goes through the rule.
+    """
+    size = _size(f, args)
+    if size is not None and size >= MIN_OPERATIONS:
         return point_value(f, *args)
     return f(*args)
