@@ -16,8 +16,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
+
+# Solve times are of the fully optimised code: without this, a structure's first solve in a process runs
+# on the quick tier (stagejax/_upgrade.py), and so does a second solve until the background upgrade lands.
+os.environ.setdefault("STAGEJAX_QUICK_COMPILE", "off")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 

@@ -18,6 +18,9 @@ import os
 import sys
 import time
 
+# Solve times are of the fully optimised code: without this, a structure's first solve in a process runs
+# on the quick tier (stagejax/_upgrade.py), and so does a second solve until the background upgrade lands.
+os.environ.setdefault("STAGEJAX_QUICK_COMPILE", "off")
 sys.path.insert(0, os.path.dirname(__file__))
 from vlm1_solve import pin_cpus  # noqa: E402
 

@@ -19,9 +19,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import sys
 import time
+
+# Solve times are of the fully optimised code: without this, a structure's first solve in a process runs
+# on the quick tier (stagejax/_upgrade.py), and so does a second solve until the background upgrade lands.
+os.environ.setdefault("STAGEJAX_QUICK_COMPILE", "off")
 
 
 def cases(quick: bool):
