@@ -53,7 +53,14 @@ import jax
 import numpy as np
 
 from . import _upgrade
-from ._executables import _executable_path, _read_executable, _write_executable, _xla_compile, host_tag
+from ._executables import (
+    _executable_path,
+    _read_executable,
+    _write_executable,
+    _xla_compile,
+    host_tag,
+    note_used,
+)
 from ._fingerprint import fingerprint
 
 __all__ = [
@@ -374,6 +381,8 @@ def compile_program(
         on_traced()
     t = time.perf_counter()
     executables = path is not None and _state["executables"]
+    if executables:
+        note_used(_executable_path(path))
     compiled = _read_executable(_executable_path(path)) if stored is not None and executables else None
     tier = "full"
     quick = quick and executables and compiled is None and _upgrade.enabled()
@@ -392,9 +401,16 @@ def compile_program(
             on_traced()
         compiled, hit = _xla_compile(lowered, options)
         # Only an executable compiled here is written: one JAX loaded from its cache serialises without
-        # its kernels.
+        # its kernels. Where JAX's cache had it (the same XLA program under a new key, e.g. after an
+        # update of stagejax), the background worker compiles the executable to store, as for the quick
+        # tier; until then runs lower the program and load it from JAX's cache.
         if executables and not hit:
             _write_executable(_executable_path(path, quick=quick), compiled, exported)
+        elif executables and not quick and _upgrade.enabled():
+            try:
+                _upgrade.request(path, _executable_path(path), compiler_options, host_tag())
+            except OSError as err:
+                _warn_once("upgrade", f"could not ask for the compile of {path.name} ({err}).")
     full_exe = None
     if quick:
         full_exe = _executable_path(path)

@@ -4,15 +4,24 @@ An executable is for one backend, device kind, device count and host CPU (`host_
 when it was compiled in this process (one JAX loaded from its own cache serialises without its kernels),
 and is loaded directly, without lowering its program again, when the LAPACK kernels it calls are ready.
 A quick-tier executable (stagejax/_upgrade.py) carries `-quick` in its name.
+
+Loading a large executable takes a good part of a second, without holding Python's GIL. A caller that
+knows which executables a run will read (the command line remembers them per invocation, `remember` and
+`preload`) has them loaded in a background thread while it builds its problem; `_read_executable` then
+takes the loaded one. The executable read is still the one the program's key names, so a stale list costs
+only the background work, never a wrong program.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import hashlib
+import json
 import os
 import pickle
 import re
+import threading
 from pathlib import Path
 
 import jax
@@ -98,7 +107,70 @@ def _kernels_ready(targets: set[str]) -> bool:
     return True
 
 
+_preloads: dict[str, concurrent.futures.Future] = {}
+_preload_lock = threading.Lock()
+_used: list[str] = []
+
+
+def preload(paths) -> None:
+    """Start loading the executables `paths` (those that exist) in a background thread, the largest first
+    (the one a run waits for longest), then the rest from the smallest. A path asked for before its turn
+    is loaded by the asker instead."""
+    paths = [Path(p) for p in paths]
+    sizes = {}
+    for p in paths:
+        try:
+            sizes[p] = p.stat().st_size
+        except OSError:
+            continue
+    if not sizes:
+        return
+    order = sorted(sizes, key=sizes.get)
+    order = [order[-1], *order[:-1]]
+    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="stagejax-preload")
+    with _preload_lock:
+        for p in order:
+            if str(p) not in _preloads:
+                _preloads[str(p)] = pool.submit(_load_executable, p)
+    pool.shutdown(wait=False)
+
+
+def note_used(path: Path) -> None:
+    """Note that this process's programs read or will read the full-tier executable `path` (for
+    `remember`), whether it exists yet or is compiled here or in the background."""
+    _used.append(str(path))
+
+
+def remember(index: Path) -> None:
+    """Write the list of the executables this process's programs use (`note_used`) to `index` (JSON),
+    for `preload` by a later run of the same invocation. Errors are ignored: the list is only a hint."""
+    try:
+        index.parent.mkdir(parents=True, exist_ok=True)
+        tmp = index.with_name(f"{index.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(list(dict.fromkeys(_used))))
+        os.replace(tmp, index)
+    except OSError:
+        pass
+
+
+def remembered(index: Path) -> list[str]:
+    """The executables a previous run of this invocation read (`remember`); [] if none or unreadable."""
+    try:
+        paths = json.loads(index.read_text())
+    except (OSError, ValueError):
+        return []
+    return [p for p in paths if isinstance(p, str)] if isinstance(paths, list) else []
+
+
 def _read_executable(path: Path):
+    with _preload_lock:
+        future = _preloads.pop(str(path), None)
+    if future is not None and not future.cancel():
+        return future.result()
+    return _load_executable(path)
+
+
+def _load_executable(path: Path):
     from jax.experimental import serialize_executable
 
     try:

@@ -191,11 +191,47 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False, ma
     return solution, resim, summary
 
 
+def _invocation_index(args) -> Path | None:
+    """Where the executables a `solve` with these arguments read are remembered (stagejax/_executables.py:
+    `remember`, `preload`): one file per scenario, transcription, mesh, options and data file contents, in
+    the cache directory; None without the cache."""
+    import hashlib
+
+    from . import _cache
+    from ._fingerprint import _environment_digest
+
+    root = _cache.enable_cache()
+    if root is None:
+        return None
+    h = hashlib.sha256(_environment_digest().encode())
+    options = (
+        args.scenario,
+        args.transcription,
+        args.segments,
+        args.free_attitude,
+        args.max_q,
+        args.max_axial_g,
+    )
+    h.update(repr(options).encode())
+    if args.data is not None:
+        try:
+            h.update(Path(args.data).read_bytes())
+        except OSError:
+            return None  # the data file's own error is reported where it is loaded
+    return root / "invocations" / f"solve-{h.hexdigest()[:32]}.json"
+
+
 def _cmd_solve(args) -> int:
+    from . import _executables
     from .report import case_figures, case_report, write_json
     from .report._draw import preload
     from .report.figures import FigureWorker
 
+    # A warm run reads the executables the last run of the same command read: they are loaded in the
+    # background from now on, while the data and the problem are built.
+    index = _invocation_index(args)
+    if index is not None:
+        _executables.preload(_executables.remembered(index))
     # Half the figures are drawn by a second process, started now: it imports matplotlib on the other
     # core while this one solves.
     worker = FigureWorker()
@@ -216,6 +252,8 @@ def _cmd_solve(args) -> int:
         figures = case_figures(solution, summary, args.out, resim=resim, worker=worker)
     finally:
         worker.close()
+    if index is not None:
+        _executables.remember(index)
     path = args.json or args.out / f"vlm1_{args.scenario}_{args.transcription}.json"
     write_json(summary, path)
     print()

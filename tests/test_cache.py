@@ -162,6 +162,11 @@ def test_fresh_process_loads_every_program_with_identical_results(tmp_path):
     assert {p["name"] for p in cold["programs"]} - {p["name"] for p in warm["programs"]} == {"unpack"}
     assert {p["source"] for p in warm["programs"]} == {"loaded"}
     assert {"simulate", "solve"} <= {p["name"] for p in warm["programs"]}
+    # The command remembers the executables it read, for the next run of the same command to preload.
+    (index,) = (Path(cache) / "invocations").glob("solve-*.json")
+    remembered = json.loads(index.read_text())
+    assert any(Path(p).name.startswith("solve-") for p in remembered)
+    assert all(Path(p).suffix == ".exe" and Path(p).exists() for p in remembered)
     # The same program on the same machine: bit-identical, not merely close.
     assert warm["payload_kg"] == cold["payload_kg"]
     assert warm["cycles"] == cold["cycles"]
@@ -332,3 +337,87 @@ def test_quick_tier_answers_first_and_the_upgrade_replaces_it(tmp_path):
     (level,) = _quick_child(str(tmp_path / "level"), XLA_FLAGS="--xla_backend_optimization_level=1")
     assert off[:2] == level[:2] == ["compiled", "full"]
     assert not list((tmp_path / "off" / "programs").glob("*.upgrade"))
+
+
+# A program compiled in full (no quick tier), its stored files deleted but JAX's cache kept, compiled again:
+# JAX's cache has its XLA program, so it is not compiled here and its executable cannot be stored from this
+# process; the background worker compiles one. Prints the sources and whether the executable exists after.
+_FROM_XLA_CACHE = """
+import json
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+from stagejax import _cache, _upgrade
+def f(x):
+    return jnp.cumsum(jnp.cos(x) * x)
+x = np.linspace(0.0, 1.0, 5)
+first = _cache.compile_program("xla_hit_toy", f, x)
+programs = _cache.cache_dir() / "programs"
+for path in programs.glob("xla_hit_toy-*"):
+    path.unlink()
+_cache._memory.clear()
+again = _cache.compile_program("xla_hit_toy", f, x)
+waited = _upgrade.wait(_cache.cache_dir(), 300)
+print(json.dumps([first.source, again.source, waited, len(list(programs.glob("xla_hit_toy-*.exe")))]))
+"""
+
+
+def test_a_program_from_jaxs_cache_gets_its_executable_in_the_background(tmp_path):
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "optimization_level" not in f)
+    proc = _child(str(tmp_path / "cache"), _FROM_XLA_CACHE, XLA_FLAGS=flags)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first, again, waited, executables = json.loads(proc.stdout.strip().splitlines()[-1])
+    # "traced": traced here, its executable from JAX's cache.
+    assert (first, again, waited, executables) == ("compiled", "traced", True, 1)
+    assert "stagejax cache" not in proc.stderr, proc.stderr
+
+
+# A program stored with its executable; then, as a later run of the same command does, the executable is
+# preloaded from the remembered list (with a path that no longer exists) and taken by the program that
+# names it. Prints what the test checks.
+_PRELOAD = """
+import json, sys
+from pathlib import Path
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+from stagejax import _cache, _executables
+def f(x):
+    return 3.0 * x
+x = np.arange(3.0)
+first = _cache.compile_program("preload_toy", f, x)
+index = Path(sys.argv[1])
+_executables.remember(index)
+listed = _executables.remembered(index)
+_cache._memory.clear()
+_executables.preload([*listed, str(index.parent / "gone.exe")])
+queued = sorted(Path(p).name for p in _executables._preloads)
+again = _cache.compile_program("preload_toy", f, x)
+print(json.dumps([first.source, [Path(p).name for p in listed], queued, again.source,
+                  len(_executables._preloads), np.asarray(again(x)).tolist()]))
+"""
+
+
+def test_preloaded_executables_are_the_ones_read_and_stale_lists_are_harmless(tmp_path):
+    from stagejax import _executables
+
+    env = {**os.environ, "STAGEJAX_CACHE_DIR": str(tmp_path / "cache")}
+    proc = subprocess.run(
+        [sys.executable, "-c", _PRELOAD, str(tmp_path / "index.json")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first, listed, queued, again, left, values = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert first == "compiled" and again == "loaded"
+    (exe,) = listed
+    assert exe.startswith("preload_toy-") and exe.endswith(".exe")
+    assert queued == [exe] and left == 0  # the missing path was skipped; the preloaded one was taken
+    assert values == [0.0, 3.0, 6.0]
+    # An unreadable or foreign index is no list.
+    (tmp_path / "bad.json").write_text("{not json")
+    (tmp_path / "dict.json").write_text('{"a": 1}')
+    assert _executables.remembered(tmp_path / "bad.json") == []
+    assert _executables.remembered(tmp_path / "dict.json") == []
+    assert _executables.remembered(tmp_path / "missing.json") == []
