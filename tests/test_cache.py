@@ -375,7 +375,7 @@ def test_a_program_from_jaxs_cache_gets_its_executable_in_the_background(tmp_pat
 # preloaded from the remembered list (with a path that no longer exists) and taken by the program that
 # names it. Prints what the test checks.
 _PRELOAD = """
-import json, sys
+import json, os
 from pathlib import Path
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)
@@ -384,7 +384,7 @@ def f(x):
     return 3.0 * x
 x = np.arange(3.0)
 first = _cache.compile_program("preload_toy", f, x)
-index = Path(sys.argv[1])
+index = Path(os.environ["PRELOAD_INDEX"])
 _executables.remember(index)
 listed = _executables.remembered(index)
 _cache._memory.clear()
@@ -399,15 +399,7 @@ print(json.dumps([first.source, [Path(p).name for p in listed], queued, again.so
 def test_preloaded_executables_are_the_ones_read_and_stale_lists_are_harmless(tmp_path):
     from stagejax import _executables
 
-    env = {**os.environ, "STAGEJAX_CACHE_DIR": str(tmp_path / "cache")}
-    proc = subprocess.run(
-        [sys.executable, "-c", _PRELOAD, str(tmp_path / "index.json")],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    proc = _child(str(tmp_path / "cache"), _PRELOAD, PRELOAD_INDEX=str(tmp_path / "index.json"))
     assert proc.returncode == 0, proc.stderr[-3000:]
     first, listed, queued, again, left, values = json.loads(proc.stdout.strip().splitlines()[-1])
     assert first == "compiled" and again == "loaded"
