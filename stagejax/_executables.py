@@ -154,7 +154,7 @@ def remember(index: Path) -> None:
 
 
 def remembered(index: Path) -> list[str]:
-    """The executables a previous run of this invocation read (`remember`); [] if none or unreadable."""
+    """The executables a previous run of this invocation used (`remember`); [] if none or unreadable."""
     try:
         paths = json.loads(index.read_text())
     except (OSError, ValueError):
