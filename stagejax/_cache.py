@@ -381,9 +381,10 @@ def compile_program(
         on_traced()
     t = time.perf_counter()
     executables = path is not None and _state["executables"]
+    full_path = _executable_path(path) if executables else None
     if executables:
-        note_used(_executable_path(path))
-    compiled = _read_executable(_executable_path(path)) if stored is not None and executables else None
+        note_used(full_path)
+    compiled = _read_executable(full_path) if stored is not None and executables else None
     tier = "full"
     quick = quick and executables and compiled is None and _upgrade.enabled()
     if quick:
@@ -391,6 +392,9 @@ def compile_program(
         if stored is not None:
             compiled = _read_executable(_executable_path(path, quick=True))
     hit = compiled is not None
+    # The background worker (stagejax/_upgrade.py) compiles the full executable of a quick program, and
+    # of one whose compile came from JAX's cache (below).
+    background = quick
     if compiled is None:
         if lowered is None:
             if on_compile is not None:
@@ -402,22 +406,18 @@ def compile_program(
         compiled, hit = _xla_compile(lowered, options)
         # Only an executable compiled here is written: one JAX loaded from its cache serialises without
         # its kernels. Where JAX's cache had it (the same XLA program under a new key, e.g. after an
-        # update of stagejax), the background worker compiles the executable to store, as for the quick
-        # tier; until then runs lower the program and load it from JAX's cache.
+        # update of stagejax), the background worker compiles the executable to store; until then runs
+        # lower the program and load it from JAX's cache.
         if executables and not hit:
             _write_executable(_executable_path(path, quick=quick), compiled, exported)
-        elif executables and not quick and _upgrade.enabled():
-            try:
-                _upgrade.request(path, _executable_path(path), compiler_options, host_tag())
-            except OSError as err:
-                _warn_once("upgrade", f"could not ask for the compile of {path.name} ({err}).")
-    full_exe = None
-    if quick:
-        full_exe = _executable_path(path)
+        elif executables and _upgrade.enabled():
+            background = True
+    if background:
         try:
-            _upgrade.request(path, full_exe, compiler_options, host_tag())
-        except OSError as err:  # an unwritable request or log: the quick executable stays in use
+            _upgrade.request(path, full_path, compiler_options, host_tag())
+        except OSError as err:  # an unwritable request or log: the program runs as it is
             _warn_once("upgrade", f"could not ask for the full compile of {path.name} ({err}).")
+    full_exe = full_path if quick else None
     compile_s = time.perf_counter() - t
     source = {(False, False): "compiled", (False, True): "traced", (True, False): "recompiled"}.get(
         (stored is not None, hit), "loaded"

@@ -296,10 +296,14 @@ print(json.dumps(out))
 """
 
 
+def _flags_without_level() -> str:
+    # The suite's XLA_FLAGS choose LLVM level 0, which turns the quick tier and the background worker off:
+    # the children that use them run without.
+    return " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "optimization_level" not in f)
+
+
 def _quick_child(cache: str, *argv: str, **extra_env: str) -> list:
-    # The suite's XLA_FLAGS choose LLVM level 0, which turns the quick tier off: the children run without.
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "optimization_level" not in f)
-    env = {**os.environ, "STAGEJAX_CACHE_DIR": cache, "XLA_FLAGS": flags, **extra_env}
+    env = {**os.environ, "STAGEJAX_CACHE_DIR": cache, "XLA_FLAGS": _flags_without_level(), **extra_env}
     proc = subprocess.run(
         [sys.executable, "-c", _QUICK, *argv],
         env=env,
@@ -362,8 +366,7 @@ print(json.dumps([first.source, again.source, waited, len(list(programs.glob("xl
 
 
 def test_a_program_from_jaxs_cache_gets_its_executable_in_the_background(tmp_path):
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "optimization_level" not in f)
-    proc = _child(str(tmp_path / "cache"), _FROM_XLA_CACHE, XLA_FLAGS=flags)
+    proc = _child(str(tmp_path / "cache"), _FROM_XLA_CACHE, XLA_FLAGS=_flags_without_level())
     assert proc.returncode == 0, proc.stderr[-3000:]
     first, again, waited, executables = json.loads(proc.stdout.strip().splitlines()[-1])
     # "traced": traced here, its executable from JAX's cache.
