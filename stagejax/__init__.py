@@ -20,46 +20,53 @@ import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
-from ._differentiate import Optimum as Optimum  # noqa: E402
-from ._differentiate import minimize_transcribed as minimize_transcribed  # noqa: E402
-from ._differentiate import solve_transcribed as solve_transcribed  # noqa: E402
-from ._solve import OCPSolution as OCPSolution  # noqa: E402
-from ._solve import Resimulation as Resimulation  # noqa: E402
-from ._solve import simulate as simulate  # noqa: E402
-from ._solve import solve as solve  # noqa: E402
-from .nlp import ESGRA as ESGRA  # noqa: E402
-from .nlp import LBFGS as LBFGS  # noqa: E402
-from .nlp import NLP as NLP  # noqa: E402
-from .nlp import BacktrackingStep as BacktrackingStep  # noqa: E402
-from .nlp import DenseGram as DenseGram  # noqa: E402
-from .nlp import Flat as Flat  # noqa: E402
-from .nlp import FletcherReeves as FletcherReeves  # noqa: E402
-from .nlp import GradientFallback as GradientFallback  # noqa: E402
-from .nlp import History as History  # noqa: E402
-from .nlp import ImplicitAdjoint as ImplicitAdjoint  # noqa: E402
-from .nlp import Multipliers as Multipliers  # noqa: E402
-from .nlp import Nested as Nested  # noqa: E402
-from .nlp import ProjectedGradient as ProjectedGradient  # noqa: E402
-from .nlp import QuadraticStep as QuadraticStep  # noqa: E402
-from .nlp import Solution as Solution  # noqa: E402
-from .nlp import Status as Status  # noqa: E402
-from .nlp import StructuredGram as StructuredGram  # noqa: E402
-from .nlp import TargetContinuation as TargetContinuation  # noqa: E402
-from .nlp import minimize as minimize  # noqa: E402
-from .problem import Boundary as Boundary  # noqa: E402
-from .problem import Constant as Constant  # noqa: E402
-from .problem import Free as Free  # noqa: E402
-from .problem import GravityTurn as GravityTurn  # noqa: E402
-from .problem import Linear as Linear  # noqa: E402
-from .problem import Parameter as Parameter  # noqa: E402
-from .problem import Phase as Phase  # noqa: E402
-from .problem import Problem as Problem  # noqa: E402
-from .scenarios import payload_sensitivities as payload_sensitivities  # noqa: E402
-from .scenarios import sweep_vlm1 as sweep_vlm1  # noqa: E402
-from .sweeps import sweep as sweep  # noqa: E402
-from .transcription import HermiteSimpson as HermiteSimpson  # noqa: E402
-from .transcription import MultipleShooting as MultipleShooting  # noqa: E402
-from .transcription import PhaseTrajectory as PhaseTrajectory  # noqa: E402
-from .transcription import Trajectory as Trajectory  # noqa: E402
-from .transcription import TranscribedProblem as TranscribedProblem  # noqa: E402
-from .transcription import transcribe as transcribe  # noqa: E402
+from ._lazy import exports as _exports  # noqa: E402
+
+__all__, __getattr__, __dir__ = _exports(
+    __name__,
+    {
+        "._differentiate": ("Optimum", "minimize_transcribed", "solve_transcribed"),
+        "._solve": ("OCPSolution", "Resimulation", "simulate", "solve"),
+        ".nlp": (
+            "ESGRA",
+            "LBFGS",
+            "NLP",
+            "BacktrackingStep",
+            "DenseGram",
+            "Flat",
+            "FletcherReeves",
+            "GradientFallback",
+            "History",
+            "ImplicitAdjoint",
+            "Multipliers",
+            "Nested",
+            "ProjectedGradient",
+            "QuadraticStep",
+            "Solution",
+            "Status",
+            "StructuredGram",
+            "TargetContinuation",
+            "minimize",
+        ),
+        ".problem": (
+            "Boundary",
+            "Constant",
+            "Free",
+            "GravityTurn",
+            "Linear",
+            "Parameter",
+            "Phase",
+            "Problem",
+        ),
+        ".scenarios": ("payload_sensitivities", "sweep_vlm1"),
+        ".sweeps": ("sweep",),
+        ".transcription": (
+            "HermiteSimpson",
+            "MultipleShooting",
+            "PhaseTrajectory",
+            "Trajectory",
+            "TranscribedProblem",
+            "transcribe",
+        ),
+    },
+)

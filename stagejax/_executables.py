@@ -26,7 +26,7 @@ from pathlib import Path
 
 import jax
 
-from . import _cache
+# stagejax/_cache.py imports this module; its own functions are imported where they are used.
 
 
 class _XlaHits:
@@ -113,9 +113,9 @@ _used: list[str] = []
 
 
 def preload(paths) -> None:
-    """Start loading the executables `paths` (those that exist) in a background thread, the largest first
-    (the one a run waits for longest), then the rest from the smallest. A path asked for before its turn
-    is loaded by the asker instead."""
+    """Start loading the executables `paths` (those that exist) in two background threads: the largest
+    (the one a run waits for longest) in one, the rest from the smallest in the other. A path asked for
+    before its turn is loaded by the asker instead."""
     paths = [Path(p) for p in paths]
     sizes = {}
     for p in paths:
@@ -126,13 +126,13 @@ def preload(paths) -> None:
     if not sizes:
         return
     order = sorted(sizes, key=sizes.get)
-    order = [order[-1], *order[:-1]]
-    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="stagejax-preload")
     with _preload_lock:
-        for p in order:
-            if str(p) not in _preloads:
-                _preloads[str(p)] = pool.submit(_load_executable, p)
-    pool.shutdown(wait=False)
+        for group in (order[-1:], order[:-1]):
+            pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="stagejax-preload")
+            for p in group:
+                if str(p) not in _preloads:
+                    _preloads[str(p)] = pool.submit(_load_executable, p)
+            pool.shutdown(wait=False)
 
 
 def note_used(path: Path) -> None:
@@ -173,6 +173,8 @@ def _read_executable(path: Path):
 def _load_executable(path: Path):
     from jax.experimental import serialize_executable
 
+    from . import _cache
+
     try:
         with open(path, "rb") as f:
             payload, in_tree, out_tree, targets = pickle.load(f)
@@ -194,6 +196,8 @@ def _load_executable(path: Path):
 def _write_executable(path: Path, compiled, exported) -> None:
     from jax.experimental import serialize_executable
 
+    from . import _cache
+
     targets = _custom_calls(exported)
     if targets is None or not _kernels_ready(targets):
         return
@@ -206,6 +210,8 @@ def _write_executable(path: Path, compiled, exported) -> None:
 def upgrade_program(path: Path, exe: Path, options: dict | None) -> None:
     """Compile the stored program `path` with `options` and store its executable as `exe` (the upgrade
     worker's job, stagejax/_upgrade.py); its quick-tier executable is deleted."""
+    from . import _cache
+
     if _cache.enable_cache() is None:
         raise RuntimeError("no cache directory")
     stored = _cache._read(path)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenarios.vlm1 import SCENARIOS, SWEEP_SEGMENTS, TRANSCRIPTIONS
+from .scenarios._vlm1_cases import SCENARIOS, SWEEP_SEGMENTS, TRANSCRIPTIONS
 
 
 def parse_axis(text: str) -> tuple[str, np.ndarray]:

@@ -21,14 +21,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .scenarios.vlm1 import (
-    DEFAULT_SEGMENTS,
-    SCENARIOS,
-    TRANSCRIPTIONS,
-    solve_vlm1,
-    vlm1_problem,
-    write_calibrated_ms3,
-)
+# Only the names of the cases here: the solver is imported once a command needs it (`_cmd_solve` starts
+# loading its stored executables first).
+from .scenarios._vlm1_cases import DEFAULT_SEGMENTS, SCENARIOS, TRANSCRIPTIONS
 
 PROBLEMS = ("vlm1",)
 SCENARIO_ORDER = ("nominal", "1", "2")
@@ -158,6 +153,7 @@ def _solve_case(scenario, transcription, segments, data, free_attitude=False, ma
     from ._solve import simulate
     from .report import summarize
     from .report.json_io import compile_summary_programs
+    from .scenarios.vlm1 import solve_vlm1, vlm1_problem
 
     programs: list = []
     with _cache.recorded_programs(programs):
@@ -223,15 +219,17 @@ def _invocation_index(args) -> Path | None:
 
 def _cmd_solve(args) -> int:
     from . import _executables
+
+    # A warm run reads the executables the last run of the same command read: they are loaded in the
+    # background from now on, while the rest of stagejax is imported and the data and the problem built.
+    index = _invocation_index(args)
+    if index is not None:
+        _executables.preload(_executables.remembered(index))
+
     from .report import case_figures, case_report, write_json
     from .report._draw import preload
     from .report.figures import FigureWorker
 
-    # A warm run reads the executables the last run of the same command read: they are loaded in the
-    # background from now on, while the data and the problem are built.
-    index = _invocation_index(args)
-    if index is not None:
-        _executables.preload(_executables.remembered(index))
     # Half the figures are drawn by a second process, started now: it imports matplotlib on the other
     # core while this one solves.
     worker = FigureWorker()
@@ -299,6 +297,8 @@ def _cmd_calibrate(args) -> int:
         f"payload + ms3 = {together:.6f} kg ({args.transcription}, {args.segments} segments per phase); "
         f"ms3 = that sum - {args.target_payload} kg (docs/model.md, Calibration)"
     )
+    from .scenarios.vlm1 import write_calibrated_ms3
+
     path = write_calibrated_ms3(ms3, note, path=args.data)
     print(f"wrote ms3 = {ms3:.6f} kg into {path}")
     _, _, check = _solve_case("nominal", args.transcription, args.segments, _load_data(args.data))

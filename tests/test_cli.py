@@ -14,6 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import pytest
 
+import stagejax.scenarios.vlm1 as vlm1_module
 from stagejax import cli
 from stagejax.report import REQUIRED_KEYS, read_json, summarize
 from stagejax.report.json_io import ORBIT_KEYS
@@ -71,7 +72,7 @@ def run(tmp_path_factory):
     """One `stagejax solve vlm1 --scenario 1 --segments 5` through main(); the OCPSolution is kept."""
     out = tmp_path_factory.mktemp("solve")
     solutions = []
-    solve_vlm1 = cli.solve_vlm1
+    solve_vlm1 = vlm1_module.solve_vlm1
 
     def keep(*args, **kwargs):
         solutions.append(solve_vlm1(*args, **kwargs))
@@ -83,7 +84,7 @@ def run(tmp_path_factory):
         contextlib.redirect_stdout(stdout),
         contextlib.redirect_stderr(stderr),
     ):
-        mp.setattr(cli, "solve_vlm1", keep)
+        mp.setattr(vlm1_module, "solve_vlm1", keep)  # the command imports it from there when it runs
         code = cli.main(["solve", "vlm1", "--scenario", "1", "--segments", str(SEGMENTS), "--out", str(out)])
     (solution,) = solutions
     return {
@@ -198,7 +199,7 @@ def test_calibrate_writes_ms3_from_payload_plus_ms3(run, tmp_path, monkeypatch, 
     shutil.copy(DEFAULT_PATH, data)
     solution = _converged(run["solution"])
     fake, calls = _replay(solution)
-    monkeypatch.setattr(cli, "solve_vlm1", fake)
+    monkeypatch.setattr(vlm1_module, "solve_vlm1", fake)
     payload = float(solution.trajectory.p["kc"]) * 100.0
     ms3 = float(load_vehicle_data(data).vehicle.ms0[2])
     expected = payload + ms3 - 129.0
@@ -224,7 +225,7 @@ def test_calibrate_refuses_an_unconverged_solve(run, tmp_path, monkeypatch, caps
     data = tmp_path / "vlm1.toml"
     shutil.copy(DEFAULT_PATH, data)
     unconverged = eqx.tree_at(lambda s: s.result.success, run["solution"], jnp.asarray(False))
-    monkeypatch.setattr(cli, "solve_vlm1", _replay(unconverged)[0])
+    monkeypatch.setattr(vlm1_module, "solve_vlm1", _replay(unconverged)[0])
     before = data.read_text()
     assert cli.main(["calibrate", "vlm1", "--segments", "4", "--data", str(data)]) == 1
     assert data.read_text() == before
@@ -233,7 +234,7 @@ def test_calibrate_refuses_an_unconverged_solve(run, tmp_path, monkeypatch, caps
 
 @pytest.mark.slow
 def test_report_runs_six_cases_and_writes_json_markdown_figures(run, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cli, "solve_vlm1", _replay(_converged(run["solution"]))[0])
+    monkeypatch.setattr(vlm1_module, "solve_vlm1", _replay(_converged(run["solution"]))[0])
     assert cli.main(["report", "vlm1", "--segments", "4", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "VLM-1 staging optimization: all cases" in out

@@ -11,14 +11,11 @@ import re
 from pathlib import Path
 
 from ..problem import Problem
+from ._vlm1_cases import DEFAULT_SEGMENTS, SCENARIOS, TRANSCRIPTIONS
+from ._vlm1_cases import SWEEP_SEGMENTS as SWEEP_SEGMENTS
 from .ascent import AscentConstraints, AscentGuess, ascent_problem, has_limits
 from .vehicle_data import VehicleData, load_vehicle_data
 
-SCENARIOS = {
-    "nominal": "k1 = k2 = 1 (the vehicle as built): maximise the payload",
-    "1": "stage-2 propellant free (k2), stage 1 as built",
-    "2": "k1 and k2 free with mp1 + mp2 = mp_ref1 + mp_ref2 (24 080 kg)",
-}
 _FREE_SIZING = {"nominal": (), "1": ("k2",), "2": ("k1", "k2")}
 STATE_NAMES = ("R", "l", "lat", "V_R", "V_l", "V_lat", "dmp1", "dmp2", "dmp3")
 # The VLM-1 names of the generic pieces.
@@ -91,16 +88,6 @@ def write_calibrated_ms3(ms3: float, note: str, path: str | Path | None = None) 
     text = pattern.sub(f"# {note}\nms3 = {ms3:.6f}", text)
     path.write_text(text)
     return path
-
-
-TRANSCRIPTIONS = ("collocation", "shooting")
-# 20 segments per phase: at 10, the re-simulated final orbit of scenario 2 by collocation misses the
-# target by 0.77 km and 1.6 m/s (the transonic stretch of the gravity turn is under-resolved), at 20 by
-# 19 m and 0.06 m/s; the payload changes by 0.03 kg between the two.
-DEFAULT_SEGMENTS = 20
-# Sweeps map the payload over a grid, where 10 segments (payload within 0.05 kg of 20) give a much smaller
-# NLP per case.
-SWEEP_SEGMENTS = 10
 
 
 def vlm1_transcription(kind: str = "collocation", segments: int = DEFAULT_SEGMENTS, limits: bool = False):
