@@ -92,6 +92,18 @@ def attempt_end(fn: Augmented, opts: ESGRA, s: State, c: Cycle, a: Attempts, rs:
     )
 
 
+def _step_memory(s: State, c: Cycle, a: Attempts):
+    """The step size that the next cycle's first trial doubles, after the accepted step a.alpha.
+
+    A step cut short by a bound (a variable reaching it, which the next gradient phase then holds) says
+    nothing of the curvature along the next direction, and a memory of that cut step (often ~1e-7) made the
+    next cycles climb back by at most 10x per probe (docs/solver.md, "Step size of the gradient phase"): the
+    memory keeps the last step the bounds did not cut, where there is one.
+    """
+    cut = (a.alpha >= c.t_max) & jnp.isfinite(s.alpha)
+    return jnp.where(cut, s.alpha, a.alpha)
+
+
 def _record(history: History, k, P, Q, f, violation, alpha) -> History:
     return History(
         P=history.P.at[k].set(P),
@@ -176,7 +188,7 @@ def cycle_end(fn: Augmented, opts: ESGRA, lb, ub, s: State, c: Cycle, a: Attempt
         g=g,
         P=P,
         gradient=new_gp,
-        alpha=jnp.where(accepted & ~s.initial, a.alpha, s.alpha),
+        alpha=jnp.where(accepted & ~s.initial, _step_memory(s, c, a), s.alpha),
         initial=jnp.asarray(False),
         cycle=cycle,
         restoration_steps=s.restoration_steps + a.steps,
