@@ -754,3 +754,22 @@ def test_polish_option_is_checked(value):
         ESGRA(polish=value)
     with pytest.raises(ValueError, match="polish"):
         polish(_nlp(problem("HS76"))[0], _polished("HS76", 0), steps=value)
+
+
+def test_step_memory_skips_a_step_that_a_bound_cut_short():
+    # The next cycle's first trial doubles the memory (stagejax/nlp/_step_rule.py, `first_trial`): after a
+    # step cut by a bound (alpha = t_max) it is the step before, after an ordinary one that step, and the
+    # first accepted step is remembered whatever cut it (there is no earlier one).
+    from types import SimpleNamespace as NS
+
+    from stagejax.nlp._cycle import _step_memory
+
+    def memory(before, alpha, t_max):
+        return float(
+            _step_memory(NS(alpha=jnp.asarray(before)), NS(t_max=t_max), NS(alpha=jnp.asarray(alpha)))
+        )
+
+    assert memory(1e-3, 2e-7, 2e-7) == 1e-3
+    assert memory(1e-3, 2e-7, jnp.inf) == 2e-7
+    assert memory(1e-3, 0.5 * 2e-7, 2e-7) == 1e-7  # halved below the cut: an ordinary step
+    assert memory(jnp.nan, 2e-7, 2e-7) == 2e-7
