@@ -11,6 +11,7 @@ prints each path written.
 
 from __future__ import annotations
 
+import os
 import pickle
 import sys
 from pathlib import Path
@@ -203,7 +204,8 @@ def main() -> int:
     jobs = pickle.load(sys.stdin.buffer)
     for spec, path in jobs:
         print(draw(spec, path), flush=True)
-    return 0
+    # Nothing is left to write: end without tearing down the interpreter and matplotlib.
+    os._exit(0)
 
 
 if __name__ == "__main__":

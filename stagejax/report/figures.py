@@ -325,14 +325,19 @@ class FigureWorker:
         """The paths of the jobs sent, once drawn (by the worker, or here where it failed)."""
         written, err = [], b""
         if self._proc is not None:
-            out = self._proc.stdout.read()
-            self._proc.wait()
-            self._stderr.seek(0)
-            err = self._stderr.read()
             # The worker prints each path once its file is written: a crash leaves the rest missing.
-            written = [Path(line) for line in out.decode().splitlines()]
+            # Only those lines are awaited, not the worker's exit.
+            for _ in self._jobs:
+                line = self._proc.stdout.readline()
+                if not line:
+                    break
+                written.append(Path(line.decode().rstrip("\n")))
         missing = self._jobs[len(written) :]
         if missing:
+            if self._proc is not None:
+                self._proc.wait()
+                self._stderr.seek(0)
+                err = self._stderr.read()
             detail = err.decode(errors="replace").strip().splitlines()[-1:] if err else ["did not start"]
             warnings.warn(
                 f"stagejax figures: the figure worker failed ({detail[0] if detail else 'no message'}); "
