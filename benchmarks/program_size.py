@@ -8,8 +8,12 @@ of while loops (each a thunk of its own, with its body and condition) and of ins
 HLO. The whole solve's fusions exceed the sum of its pieces by the solver's own loop logic (the gradient
 phase, the restoration, the step rule). No cache is read or written: every number is a fresh compile.
 
+With --by-source, the whole solve's StableHLO operations are also counted by the innermost stagejax
+source file in their location (the frame that created them while tracing). Operations that JAX creates
+while it transforms a loop body carry only the location of the loop's call.
+
 Run:  python benchmarks/program_size.py [--scenario 1] [--transcription collocation] [--segments 20]
-                                        [--max-q PA] [--max-axial-g G] [--whole-only]
+                                        [--max-q PA] [--max-axial-g G] [--whole-only] [--by-source]
 """
 
 from __future__ import annotations
@@ -31,6 +35,32 @@ def _counts(compiled) -> tuple[int, int, int]:
     return fusions, loops, len(re.findall(r"\n\s+(?:ROOT )?%\S+ = ", text))
 
 
+def _by_source(lowered, top: int = 25) -> list[tuple[str, int]]:
+    """(file, operations) of a lowered program's StableHLO operations by the innermost stagejax source file
+    of their location, most first ("?" where the location names none)."""
+    import collections
+
+    text = lowered.compiler_ir("stablehlo").operation.get_asm(enable_debug_info=True)
+    aliases = dict(re.findall(r"^(#loc\d+) = loc\((.*)\)$", text, re.M))
+
+    def resolve(loc: str) -> str:
+        for _ in range(8):
+            expanded = re.sub(r"#loc\d+", lambda m: aliases.get(m.group(0), m.group(0)), loc)
+            if expanded == loc:
+                break
+            loc = expanded
+        return loc
+
+    counts = collections.Counter()
+    for line in text.splitlines():
+        found = re.search(r"loc\((#loc\d+)\)\s*$", line)
+        if "stablehlo." not in line or line.startswith("#loc") or not found:
+            continue
+        files = re.findall(r'"[^"]*/stagejax/([^"]+\.py)":\d+', resolve(aliases.get(found.group(1), "")))
+        counts[files[0] if files else "?"] += 1
+    return counts.most_common(top)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="1")
@@ -40,6 +70,7 @@ def main() -> None:
     parser.add_argument("--max-q", type=float, default=None, help="dynamic-pressure limit [Pa]")
     parser.add_argument("--max-axial-g", type=float, default=None, help="axial load-factor limit")
     parser.add_argument("--whole-only", action="store_true", help="only the whole solve")
+    parser.add_argument("--by-source", action="store_true", help="the whole solve's operations by source")
     args = parser.parse_args()
     pin_cpus(args.cpus)
     os.environ["STAGEJAX_CACHE_DIR"] = "off"
@@ -47,6 +78,9 @@ def main() -> None:
     import equinox as eqx
     import jax
     import jax.numpy as jnp
+
+    # Every frame in the locations, so that the innermost stagejax one is among them (--by-source).
+    jax.config.update("jax_traceback_in_locations_limit", -1)
 
     from stagejax.nlp import ESGRA
     from stagejax.nlp._augmented import Augmented
@@ -108,7 +142,14 @@ def main() -> None:
         t0 = time.perf_counter()
         report(name, jax.jit(fun).lower(z), t0)
     t0 = time.perf_counter()
-    report("whole solve", eqx.filter_jit(_run).lower(tp.nlp, z0, ESGRA()).lowered, t0)
+    whole = eqx.filter_jit(_run).lower(tp.nlp, z0, ESGRA()).lowered
+    report("whole solve", whole, t0)
+    if args.by_source:
+        rows = _by_source(whole)
+        total = sum(count for _, count in rows)
+        print(f"\nthe whole solve's StableHLO operations by source ({total} in the rows below)")
+        for name, count in rows:
+            print(f"{count:8d}  {name}")
 
 
 if __name__ == "__main__":
