@@ -26,7 +26,8 @@ from pathlib import Path
 
 import jax
 
-# stagejax/_cache.py imports this module; its own functions are imported where they are used.
+# stagejax/_cache.py imports this module at its top, so this one imports _cache inside the functions
+# that use it.
 
 
 class _XlaHits:

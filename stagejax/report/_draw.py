@@ -204,9 +204,11 @@ def main() -> int:
     jobs = pickle.load(sys.stdin.buffer)
     for spec, path in jobs:
         print(draw(spec, path), flush=True)
-    # Nothing is left to write: end without tearing down the interpreter and matplotlib.
-    os._exit(0)
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Every path is printed and flushed: end without tearing down the interpreter and matplotlib (the
+    # command reads one line per job, not this process's exit).
+    os._exit(code)
