@@ -27,7 +27,7 @@ import time
 
 os.environ["STAGEJAX_CACHE_DIR"] = "off"
 sys.path.insert(0, os.path.dirname(__file__))
-from vlm1_solve import _run, pin_cpus  # noqa: E402
+from vlm1_solve import pin_cpus, solve_program  # noqa: E402
 
 CASES = (
     "brachistochrone-HS",
@@ -82,11 +82,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cpus = pin_cpus(args.cpus)
 
-    import equinox as eqx
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from stagejax.nlp import aot_compile
     from stagejax.problem import _pointwise
 
     default = _pointwise.MIN_OPERATIONS
@@ -107,7 +105,7 @@ def main(argv=None) -> int:
             products = jax.jit(lambda z, tp=tp: tp.eq_pattern.compressed(tp.local_eq, z))
             jax.block_until_ready(products(z0))
             t = time.perf_counter()
-            solve = aot_compile(eqx.filter_jit(_run), tp.nlp, z0, solver)
+            solve = solve_program(tp.nlp, z0, solver)
             programs[mode] = (products, solve, tp.nlp, z0, solver, time.perf_counter() - t)
         _pointwise.MIN_OPERATIONS = default
         kernel = {m: [] for m in modes}

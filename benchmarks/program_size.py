@@ -25,7 +25,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(__file__))
-from vlm1_solve import _run, pin_cpus  # noqa: E402
+from vlm1_solve import pin_cpus, solve_program  # noqa: E402
 
 
 def _counts(compiled) -> tuple[int, int, int]:
@@ -75,7 +75,6 @@ def main() -> None:
     pin_cpus(args.cpus)
     os.environ["STAGEJAX_CACHE_DIR"] = "off"
 
-    import equinox as eqx
     import jax
     import jax.numpy as jnp
 
@@ -142,7 +141,7 @@ def main() -> None:
         t0 = time.perf_counter()
         report(name, jax.jit(fun).lower(z), t0)
     t0 = time.perf_counter()
-    whole = eqx.filter_jit(_run).lower(tp.nlp, z0, ESGRA()).lowered
+    whole = solve_program(tp.nlp, z0, ESGRA(), lower_only=True)
     report("whole solve", whole, t0)
     if args.by_source:
         rows = _by_source(whole)

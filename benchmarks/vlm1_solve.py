@@ -1,7 +1,7 @@
 """Compile time and warm solve time of the VLM-1 cases with stagejax's ESGRA, on 2 CPU cores.
 
 For each case (nominal, 1, 2) and transcription (collocation, shooting): the NLP solve is lowered and
-compiled ahead of time (`eqx.filter_jit(run).lower(nlp, z0, solver).compile()`, as `stagejax.solve` does),
+compiled ahead of time over the NLP's distinct arrays (`solve_program`, as `stagejax.solve` does),
 then the compiled solve is run `--repeats` times from the same guess, each followed by
 `jax.block_until_ready`. The guess (a diffrax forward simulation, itself jitted) is built before and is
 timed on its own line. Reported: compile time; warm solve time median, min, max; gradient cycles; payload;
@@ -41,16 +41,46 @@ def _run(nlp, z0, solver):
     return minimize(nlp, z0, solver=solver, throw=False)
 
 
+def _run_distinct(arrays, aliases, z0, solver):
+    return _run(aliases.rebuild(arrays), z0, solver)
+
+
+def solve_program(nlp, z0, solver, lower_only: bool = False):
+    """The AOT-compiled solve of `nlp`, called as `program(nlp, z0, solver)` (or its lowering).
+
+    The jitted function takes the NLP's distinct arrays, each once, as `minimize` and the command line's
+    programs do (stagejax/_shared_leaves.py): jitting `_run` over the NLP itself would make each of the
+    copies of the problem that its bound methods hold a separate input, and time a larger program than a
+    user runs.
+    """
+    import equinox as eqx
+
+    from stagejax._shared_leaves import distinct_arrays
+    from stagejax.nlp import aot_compile
+
+    arrays, aliases = distinct_arrays(nlp)
+    if lower_only:
+        return eqx.filter_jit(_run_distinct).lower(arrays, aliases, z0, solver).lowered
+    compiled = aot_compile(eqx.filter_jit(_run_distinct), arrays, aliases, z0, solver)
+
+    given = nlp
+
+    def program(nlp, z0, solver):
+        # The NLP it was compiled for is not flattened again (repeated timing runs call it with that one).
+        return compiled(arrays if nlp is given else distinct_arrays(nlp)[0], aliases, z0, solver)
+
+    return program
+
+
 def prepare(scenario: str, transcription: str, segments: int, solver=None):
     """Transcribe one case, build its guess and compile its solve (AOT).
 
     Returns:
         dict with tp, nlp, z0, solver, compiled, guess_s and compile_s.
     """
-    import equinox as eqx
     import jax
 
-    from stagejax.nlp import ESGRA, aot_compile
+    from stagejax.nlp import ESGRA
     from stagejax.scenarios.vlm1 import vlm1_problem, vlm1_transcription
     from stagejax.transcription import transcribe
 
@@ -66,7 +96,7 @@ def prepare(scenario: str, transcription: str, segments: int, solver=None):
     guess_s = time.perf_counter() - t
     nlp = tp.nlp
     t = time.perf_counter()
-    compiled = aot_compile(eqx.filter_jit(_run), nlp, z0, solver)
+    compiled = solve_program(nlp, z0, solver)
     compile_s = time.perf_counter() - t
     return {
         "tp": tp,

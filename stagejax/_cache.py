@@ -62,6 +62,7 @@ from ._executables import (
     note_used,
 )
 from ._fingerprint import fingerprint
+from ._shared_leaves import distinct_arrays
 
 __all__ = [
     "cache_dir",
@@ -197,13 +198,20 @@ class CompiledProgram:
     _out: tuple
     tier: str = "full"
     _full_exe: Path | None = None  # a quick program's upgrade, swapped in when it appears
+    _sharing: tuple = ()  # per array leaf, its position among the distinct arrays (the program's inputs)
 
     def __call__(self, *args):
         dyn, _ = eqx.partition(args, eqx.is_array)
         leaves, tree = jax.tree.flatten(dyn)
         if tree != self._args_tree:
             raise ValueError(f"program {self.name!r} was compiled for other arguments: {tree}")
-        out_leaves = self._executable(*leaves)
+        distinct, aliases = distinct_arrays(leaves)
+        if aliases.index != self._sharing:
+            raise ValueError(
+                f"program {self.name!r} was compiled for arguments that share their arrays differently; "
+                "get it again with compile_program for these arguments."
+            )
+        out_leaves = self._executable(*distinct)
         out_tree, out_static = self._out
         return eqx.combine(jax.tree.unflatten(out_tree, out_leaves), out_static)
 
@@ -328,7 +336,10 @@ def compile_program(
     root = enable_cache()
     dyn, static = eqx.partition(args, eqx.is_array)
     leaves, args_tree = jax.tree.flatten(dyn)
-    key = fingerprint(name, fn, args, compiler_options)
+    # The program's inputs are the distinct arrays, each once (stagejax/_shared_leaves.py); which leaves
+    # share one is part of the key.
+    leaves, sharing = distinct_arrays(leaves)
+    key = fingerprint(name, fn, args, compiler_options, sharing=sharing.index)
     if key is not None and not store:
         key = "memory:" + key
     if key is not None and key in _memory:
@@ -351,8 +362,8 @@ def compile_program(
             on_compile()
         box = {}
 
-        def flat(*flat_leaves):
-            a = eqx.combine(jax.tree.unflatten(args_tree, flat_leaves), static)
+        def flat(*distinct):
+            a = eqx.combine(jax.tree.unflatten(args_tree, sharing.rebuild(distinct)), static)
             out_dyn, out_static = eqx.partition(fn(*a), eqx.is_array)
             out_leaves, out_tree = jax.tree.flatten(out_dyn)
             box["out"] = (out_tree, out_static)
@@ -423,7 +434,17 @@ def compile_program(
         (stored is not None, hit), "loaded"
     )
     program = CompiledProgram(
-        name, source, lower_s, compile_s, compiled, static, args_tree, out, tier=tier, _full_exe=full_exe
+        name,
+        source,
+        lower_s,
+        compile_s,
+        compiled,
+        static,
+        args_tree,
+        out,
+        tier=tier,
+        _full_exe=full_exe,
+        _sharing=sharing.index,
     )
     if key is not None:
         _memory[key] = program

@@ -185,14 +185,16 @@ def _user_class(cls: type, out: list, seen: dict) -> None:
 
 
 def fingerprint(
-    name: str, fn: Callable, args: tuple, options: dict | None, values: bool = False
+    name: str, fn: Callable, args: tuple, options: dict | None, values: bool = False, sharing: tuple = ()
 ) -> str | None:
     """The stored-program key of `fn(*args)`, or None when the structure holds unvouched code.
 
     Arguments:
         values: let the arrays of `args` count by their values too, not by shape and dtype only.
+        sharing: which array leaves of `args` are one array (`stagejax._shared_leaves`), part of the key.
     """
     out: list = [("name", name), ("env", _environment_digest()), ("backend", jax.default_backend())]
+    out.append(("sharing", tuple(sharing)))
     out.append(("x64", bool(jax.config.jax_enable_x64)))
     out.append(("options", tuple(sorted((options or {}).items()))))
     try:

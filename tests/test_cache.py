@@ -137,6 +137,28 @@ def test_unknown_objects_are_compiled_but_not_stored():
     np.testing.assert_array_equal(np.asarray(program(np.arange(3.0))), [0.0, 2.0, 4.0])
 
 
+def _weighted(pair, c):
+    a, b = pair
+    return a * c + b
+
+
+def test_a_program_takes_each_shared_array_once_and_refuses_other_sharing():
+    # Arguments that hold one array twice give a program with that array as one input
+    # (stagejax/_shared_leaves.py); which leaves are shared is part of its key, so the same structure
+    # with two distinct arrays gets a program of its own, and a program is never called with a sharing
+    # it was not compiled for (it would read one array for both).
+    a = np.arange(3.0)
+    shared = _cache.compile_program("shared", _weighted, (a, a), 2.0)
+    separate = _cache.compile_program("shared", _weighted, (a, a + 1.0), 2.0)
+    assert _cache.fingerprint("f", _weighted, ((a, a), 2.0), None, sharing=(0, 0, 1)) != _cache.fingerprint(
+        "f", _weighted, ((a, a), 2.0), None, sharing=(0, 1, 2)
+    )
+    np.testing.assert_array_equal(np.asarray(shared((a, a), 2.0)), 3.0 * a)
+    np.testing.assert_array_equal(np.asarray(separate((a, a + 1.0), 2.0)), 3.0 * a + 1.0)
+    with pytest.raises(ValueError, match="share their arrays differently"):
+        shared((a, a + 1.0), 2.0)
+
+
 def _cli(cache: str, tmp_path: Path, tag: str) -> dict:
     env = {**os.environ, "STAGEJAX_CACHE_DIR": cache}
     out = tmp_path / tag

@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
+from .._shared_leaves import distinct_arrays
 from ._kkt import ActiveSet, Functions, bound, kkt_matrix
 from ._nlp import NLP
 from ._solution import Multipliers, Solution
@@ -112,7 +113,9 @@ class ImplicitAdjoint(eqx.Module):
         Returns:
             The `Solution` of `primal`, unchanged.
         """
-        return _differentiable_solve(nlp, x0, primal=primal, adjoint=self, throw=throw)
+        # The rule's inputs are the NLP's distinct arrays, each once (stagejax/_shared_leaves.py).
+        arrays, aliases = distinct_arrays(nlp)
+        return _differentiable_solve(arrays, x0, aliases=aliases, primal=primal, adjoint=self, throw=throw)
 
     def tangent(self, nlp: NLP, sol: Solution, t_nlp, throw: bool) -> Solution:
         """The tangent of `sol` along the tangent `t_nlp` of the NLP's leaves (linear in `t_nlp`).
@@ -225,17 +228,17 @@ def _near(x, bound, tol):
 
 
 @eqx.filter_custom_jvp
-def _differentiable_solve(nlp, x0, *, primal, adjoint, throw):
-    return primal(nlp, x0)
+def _differentiable_solve(arrays, x0, *, aliases, primal, adjoint, throw):
+    return primal(aliases.rebuild(arrays), x0)
 
 
 @_differentiable_solve.def_jvp
-def _differentiable_solve_jvp(primals, tangents, *, primal, adjoint, throw):
-    nlp, x0 = primals
-    t_nlp, _ = tangents  # the optimum does not depend on the guess
+def _differentiable_solve_jvp(primals, tangents, *, aliases, primal, adjoint, throw):
+    arrays, x0 = primals
+    t_arrays, _ = tangents  # the optimum does not depend on the guess
+    nlp = aliases.rebuild(arrays)
     sol = primal(nlp, x0)
-    if t_nlp is None:
-        t_nlp = jax.tree.map(lambda _: None, nlp)
+    t_nlp = aliases.rebuild_tangent([None] * len(arrays) if t_arrays is None else t_arrays)
     return sol, _tangent(adjoint, nlp, sol, t_nlp, throw)
 
 

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from ._augmented import violation
 from ._batch import branch, select
@@ -105,12 +106,16 @@ def _step_memory(s: State, c: Cycle, a: Attempts):
 
 
 def _record(history: History, k, P, Q, f, violation, alpha) -> History:
+    # Dynamic updates of one entry (an `.at[k].set` is a scatter, which XLA's CPU backend makes a loop).
+    def put(a, v):
+        return lax.dynamic_update_index_in_dim(a, jnp.asarray(v, a.dtype), k, 0)
+
     return History(
-        P=history.P.at[k].set(P),
-        Q=history.Q.at[k].set(Q),
-        f=history.f.at[k].set(f),
-        violation=history.violation.at[k].set(violation),
-        alpha=history.alpha.at[k].set(alpha),
+        P=put(history.P, P),
+        Q=put(history.Q, Q),
+        f=put(history.f, f),
+        violation=put(history.violation, violation),
+        alpha=put(history.alpha, alpha),
     )
 
 

@@ -199,8 +199,8 @@ class LBFGS(AbstractDirection):
         curved = sy > 1e-12 * jnp.linalg.norm(step) * jnp.linalg.norm(change)
         keep = ~restart & curved
         slot = old.count % self.memory
-        pairs_s = jnp.where(keep, old.s.at[slot].set(step), old.s)
-        pairs_y = jnp.where(keep, old.y.at[slot].set(change), old.y)
+        pairs_s = jnp.where(keep, lax.dynamic_update_index_in_dim(old.s, step, slot, 0), old.s)
+        pairs_y = jnp.where(keep, lax.dynamic_update_index_in_dim(old.y, change, slot, 0), old.y)
         count = jnp.where(restart, 0, old.count + keep.astype(old.count.dtype))
         pairs_s = jnp.where(restart, jnp.zeros_like(pairs_s), pairs_s)
         pairs_y = jnp.where(restart, jnp.zeros_like(pairs_y), pairs_y)

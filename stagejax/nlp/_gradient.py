@@ -40,7 +40,7 @@ def gradient_phase(fn: Augmented, opts: ESGRA, z, jac, factor0, lb, ub, previous
     score = jnp.where(inward, r0**2, 0.0)
     j = jnp.argmax(score)
     wanted = score[j] > opts.eps_q
-    free1 = free0.at[j].set(True)
+    free1 = free0 | (jnp.arange(free0.shape[0]) == j)
     factor1, lam1 = factor0.add_column_solve(column(jac, j), matvec(jac, grad * free1))
     lam1 = -lam1
     r1 = grad + rmatvec(jac, lam1)

@@ -55,6 +55,13 @@ class GramStructure(eqx.Module):
         global_cols: (k,) columns shared across blocks (held out of the banded part).
         border_rows: (r_2,) the equality rows outside the banded part. The solver appends the
             inequality rows (and their slack columns) to the border.
+        row_position: (m,) where each row sits in the banded rows (flattened, nb * b) followed by the
+            border rows: a vector of values in that order is put back in row order by gathering
+            `row_position`, with no scatter (XLA's CPU backend turns every scatter into a loop over its
+            updates).
+        col_source: (N, 2) for each column the (at most two) slots among the local columns of the blocks
+            (flattened, nb * w) followed by the global columns that hold it, nb * w + k (a zero slot)
+            where there is none: the column sums of a product by the blocks are two gathers.
         augmented: False: the structure covers the equality rows and the solver appends the inequality
             rows to the border (`augment`). True: it already describes the slack-augmented Jacobian
             (rows: equalities then inequalities; columns: variables then one slack per inequality),
@@ -65,7 +72,47 @@ class GramStructure(eqx.Module):
     block_cols: Array
     global_cols: Array
     border_rows: Array
+    row_position: Array
+    col_source: Array
     augmented: bool = eqx.field(static=True, default=False)
+
+    def to_rows(self, banded: Array, border: Array) -> Array:
+        """Values (nb * b, ...) of the banded rows and (r_2, ...) of the border rows in row order (m, ...)."""
+        return jnp.concatenate([banded, border])[self.row_position]
+
+    def to_cols(self, local: Array, glob: Array) -> Array:
+        """Column sums (N, ...) of contributions (nb * w, ...) on the blocks' local columns and (k, ...) on
+        the global columns."""
+        slots = jnp.concatenate([local, glob, jnp.zeros((1,) + local.shape[1:], local.dtype)])
+        return slots[self.col_source[:, 0]] + slots[self.col_source[:, 1]]
+
+
+def _index_maps(
+    rows: np.ndarray,
+    block_cols: np.ndarray,
+    global_cols: np.ndarray,
+    border: np.ndarray,
+    num_rows: int,
+    num_cols: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`GramStructure.row_position` and `GramStructure.col_source` of a structure (NumPy)."""
+    order = np.concatenate([rows.ravel(), border])
+    row_position = np.full(num_rows, -1, dtype=np.int64)
+    real = order < num_rows
+    row_position[order[real]] = np.flatnonzero(real)
+    if np.any(row_position < 0):
+        raise ValueError("GramStructure: every row must be a banded row or a border row.")
+    nb, w = block_cols.shape
+    zero = nb * w + len(global_cols)
+    col_source = np.full((num_cols, 2), zero, dtype=np.int64)
+    filled = np.zeros(num_cols, dtype=np.int64)
+    for slot, c in enumerate(np.concatenate([block_cols.ravel(), global_cols])):
+        if c < num_cols:
+            if filled[c] == 2:
+                raise ValueError("GramStructure: a column lies in more than two blocks.")
+            col_source[c, filled[c]] = slot
+            filled[c] += 1
+    return row_position.astype(np.int32), col_source.astype(np.int32)
 
 
 def gram_structure(
@@ -142,11 +189,14 @@ def gram_structure(
     # Worth it only when the blocks and the low-rank parts are small against m.
     if len(groups) < 3 or len(global_cols) + len(border) > num_rows // 2:
         return None
+    row_position, col_source = _index_maps(rows, block_cols, global_cols, border, num_rows, num_cols)
     return GramStructure(
         jnp.asarray(np.asarray(rows, dtype=np.int32)),
         jnp.asarray(np.asarray(block_cols, dtype=np.int32)),
         jnp.asarray(np.asarray(global_cols, dtype=np.int32)),
         jnp.asarray(np.asarray(border, dtype=np.int32)),
+        jnp.asarray(row_position),
+        jnp.asarray(col_source),
         augmented=num_ineq > 0,
     )
 
@@ -218,6 +268,7 @@ class StructuredFactor(eqx.Module):
 
     banded_rows: Array
     border_rows: Array
+    row_position: Array  # `GramStructure.row_position`
     Li: Array  # (nb, b, b) inverses of the diagonal blocks of B's Cholesky factor L
     Ls: Array  # (nb, b, b) its sub-diagonal blocks
     yg: Array  # (nb * b, k) Y_G = L^{-1} G
@@ -235,13 +286,12 @@ class StructuredFactor(eqx.Module):
         r1 = r.at[flat].get(mode="fill", fill_value=0)
         q = _btd_forward(self.Li, self.Ls, r1.reshape(nb, b, -1)).reshape(nb * b, -1)
         p = _project(self.yg, self.c_chol, q)
-        y = jnp.zeros_like(r)
+        y2 = r[self.border_rows]
         if self.border_rows.shape[0]:
-            y2 = cho_solve(self.s_chol, r[self.border_rows] - self.yx.T @ q)
+            y2 = cho_solve(self.s_chol, y2 - self.yx.T @ q)
             p = p - self.yx @ y2
-            y = y.at[self.border_rows].set(y2)
         t = _btd_backward(self.Li, self.Ls, p.reshape(nb, b, -1)).reshape(nb * b, -1)
-        y = y.at[flat].set(t, mode="drop")
+        y = jnp.concatenate([t, y2])[self.row_position]
         return y[:, 0] if vector else y
 
 
@@ -314,7 +364,7 @@ def factor_blocks(
     yx = _project(yg, c_chol, y12)
     schur = a2 @ a2.T + ridge * jnp.eye(r2, dtype=dtype) - y12.T @ yx
     s_chol = cholesky(0.5 * (schur + schur.T))
-    return StructuredFactor(rows, border, Li, Ls, yg, c_chol, yx, s_chol)
+    return StructuredFactor(rows, border, structure.row_position, Li, Ls, yg, c_chol, yx, s_chol)
 
 
 def _banded_times_border(own, g1, a2, structure: GramStructure):
@@ -339,4 +389,13 @@ def augment(structure: GramStructure, num_eq: int, num_ineq: int) -> GramStructu
     border = jnp.concatenate(
         [structure.border_rows, jnp.arange(num_eq, m, dtype=structure.border_rows.dtype)]
     )
-    return GramStructure(rows, structure.block_cols, structure.global_cols, border)
+    # The inequality rows follow the border; their slack columns are in no block.
+    banded_and_border = rows.size + structure.border_rows.shape[0]
+    position = jnp.concatenate(
+        [structure.row_position, jnp.arange(num_ineq, dtype=structure.row_position.dtype) + banded_and_border]
+    )
+    zero = structure.block_cols.size + structure.global_cols.shape[0]
+    source = jnp.concatenate(
+        [structure.col_source, jnp.full((num_ineq, 2), zero, structure.col_source.dtype)]
+    )
+    return GramStructure(rows, structure.block_cols, structure.global_cols, border, position, source)

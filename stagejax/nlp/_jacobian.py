@@ -75,8 +75,7 @@ def matvec(jac: Array | BlockJacobian, v: Array) -> Array:
     st = jac.structure
     vb = v.at[st.block_cols].get(mode="fill", fill_value=0)  # (nb, w, q)
     banded = jnp.einsum("kbw,kwq->kbq", jac.own, vb).reshape(-1, v.shape[1]) + jac.glob @ v[st.global_cols]
-    out = jnp.zeros((jac.shape[0], v.shape[1]), v.dtype)
-    out = out.at[st.banded_rows.reshape(-1)].set(banded, mode="drop").at[st.border_rows].set(jac.border @ v)
+    out = st.to_rows(banded, jac.border @ v)
     return out[:, 0] if vector else out
 
 
@@ -92,10 +91,9 @@ def rmatvec(jac: Array | BlockJacobian, y: Array) -> Array:
     y = y[:, None] if vector else y
     st = jac.structure
     yb = y.at[st.banded_rows].get(mode="fill", fill_value=0)  # (nb, b, q)
-    out = jnp.zeros((jac.shape[1], y.shape[1]), y.dtype)
-    out = out.at[st.block_cols].add(jnp.einsum("kbw,kbq->kwq", jac.own, yb), mode="drop")
-    out = out.at[st.global_cols].add(jac.glob.T @ yb.reshape(-1, y.shape[1]))
-    out = out + jac.border.T @ y[st.border_rows]
+    q = y.shape[1]
+    local = jnp.einsum("kbw,kbq->kwq", jac.own, yb).reshape(-1, q)
+    out = st.to_cols(local, jac.glob.T @ yb.reshape(-1, q)) + jac.border.T @ y[st.border_rows]
     return out[:, 0] if vector else out
 
 
@@ -103,7 +101,7 @@ def column(jac: Array | BlockJacobian, j) -> Array:
     """Column j of A (m,)."""
     if not isinstance(jac, BlockJacobian):
         return jac[:, j]
-    return matvec(jac, jnp.zeros((jac.shape[1],), jac.dtype).at[j].set(1.0))
+    return matvec(jac, (jnp.arange(jac.shape[1]) == j).astype(jac.dtype))
 
 
 def dense(jac: Array | BlockJacobian) -> Array:
@@ -143,8 +141,7 @@ def free_row_norms(jac: Array | BlockJacobian, free: Array) -> Array:
     st = jac.structure
     local = jnp.einsum("kbw,kw->kb", jac.own * jac.own, mask.at[st.block_cols].get(mode="fill", fill_value=0))
     banded = local.reshape(-1) + (jac.glob * jac.glob) @ mask[st.global_cols]
-    out = jnp.zeros((jac.shape[0],), jac.dtype).at[st.banded_rows.reshape(-1)].set(banded, mode="drop")
-    return out.at[st.border_rows].set((jac.border * jac.border) @ mask)
+    return st.to_rows(banded, (jac.border * jac.border) @ mask)
 
 
 def zero_jacobian(structure: GramStructure | None, shape: tuple[int, int], dtype):

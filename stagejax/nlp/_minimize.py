@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from .._shared_leaves import Aliases, distinct_arrays
 from ._adjoint import ImplicitAdjoint
 from ._augmented import Augmented
 from ._compile import compiler_options
@@ -125,10 +126,14 @@ def _solve(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     return sol if scaling is None else _in_original_units(sol, scaling, original, me)
 
 
+def _solve_distinct(arrays: list, aliases: Aliases, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
+    return _solve(aliases.rebuild(arrays), x0, solver, n, me, mi)
+
+
 @functools.cache
 def _jitted_solve(options: tuple) -> Callable:
     # Built on first use, with the compiler options of the backend then in use (_compile.py).
-    return eqx.filter_jit(_solve, compiler_options=dict(options) or None)
+    return eqx.filter_jit(_solve_distinct, compiler_options=dict(options) or None)
 
 
 def _output_shape(name: str, func: Callable | None, x0, expected_ndim: int) -> tuple[int, ...]:
@@ -152,12 +157,14 @@ def _run(nlp: NLP, x0, solver: ESGRA, n: int, me: int, mi: int) -> Solution:
     # (whose primal inputs are concrete there) runs the same program as a plain call.
     traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((nlp, x0)))
     options = () if traced else tuple(sorted((compiler_options() or {}).items()))
+    # The NLP's arrays once each (stagejax/_shared_leaves.py).
+    arrays, aliases = distinct_arrays(nlp)
     try:
-        return _jitted_solve(options)(nlp, x0, solver, n, me, mi)
+        return _jitted_solve(options)(arrays, aliases, x0, solver, n, me, mi)
     except ValueError as e:
         if not options or "compiler_options" not in str(e):
             raise
-        return _jitted_solve(())(nlp, x0, solver, n, me, mi)
+        return _jitted_solve(())(arrays, aliases, x0, solver, n, me, mi)
 
 
 def minimize(

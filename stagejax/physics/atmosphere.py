@@ -149,13 +149,35 @@ def _upper(z: Array) -> tuple[Array, Array, Array]:
     columns = jnp.asarray(_UPPER_COLUMNS)  # (rows, 3): T, log P, log rho
     inside = jnp.where(z <= Z_1000KM, z, Z_1000KM) / 1000.0
     # One search serves all three columns: linear in T, log-linear in P and rho.
-    upper = jnp.clip(jnp.searchsorted(z_km, inside, side="right"), 1, z_km.size - 1)
+    upper = jnp.clip(_upper_search(z_km, inside), 1, z_km.size - 1)
     weight = ((inside - z_km[upper - 1]) / (z_km[upper] - z_km[upper - 1]))[..., None]
     values = columns[upper - 1] + weight * (columns[upper] - columns[upper - 1])
     # Above 1000 km: isothermal, fixed composition, so P and rho share the last interval's scale height.
     slope = (columns[-1, 2] - columns[-2, 2]) / (z_km[-1] - z_km[-2])
     beyond = slope * jnp.where(z > Z_1000KM, z - Z_1000KM, 0.0) / 1000.0
     return values[..., 0], values[..., 1] + beyond, values[..., 2] + beyond
+
+
+def _uniform_runs(z_km: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(first altitude, spacing, first row) of each run of equally spaced rows of the table."""
+    step = np.diff(z_km)
+    first = np.concatenate([[0], np.flatnonzero(~np.isclose(step[1:], step[:-1], rtol=1e-9)) + 1])
+    return z_km[first], step[first], first
+
+
+def _upper_search(z_km: Array, x: Array) -> Array:
+    """`jnp.searchsorted(z_km, x, side="right")` for the high-altitude table, without a loop.
+
+    The table is equally spaced in a few runs (`_uniform_runs`): the run is found by comparison with their
+    first altitudes, the row below x by arithmetic within the run, and one comparison with each
+    neighbouring row corrects the round-off of that division, so the indices are those of the search.
+    """
+    starts, steps, first = (jnp.asarray(a) for a in _UPPER_RUNS)
+    run = jnp.clip(table_index(starts, x) - 1, 0, starts.shape[0] - 1)
+    below = first[run] + jnp.floor((x - starts[run]) / steps[run]).astype(first.dtype)
+    below = jnp.clip(below, 0, z_km.shape[0] - 2)
+    below = below - (z_km[below] > x).astype(below.dtype) + (z_km[below + 1] <= x).astype(below.dtype)
+    return jnp.where(x < z_km[0], 0, below + 1)
 
 
 def us1976(h: ArrayLike) -> Atmosphere:
@@ -250,3 +272,4 @@ def _upper_arrays():
 
 
 _UPPER_Z_KM, _UPPER_COLUMNS = _upper_arrays()
+_UPPER_RUNS = _uniform_runs(_UPPER_Z_KM)

@@ -175,10 +175,13 @@ def layout_of(problem: Problem, segments: tuple[int, ...], points: tuple[int, ..
 
 def decode(problem: Problem, layout: Layout, z: Array) -> Decoded:
     """The decision vector z in physical units (the inverse of `encode`)."""
-    fixed = jnp.asarray([ph.duration for ph in problem.phases], dtype=float)
-    d0, dn = layout.durations
-    durations = fixed.at[jnp.asarray(layout.free_durations, dtype=int)].set(
-        z[d0 : d0 + dn] * problem.time_scale
+    d0, _ = layout.durations
+    free = {i: d0 + k for k, i in enumerate(layout.free_durations)}
+    durations = jnp.stack(
+        [
+            z[free[i]] * problem.time_scale if i in free else jnp.asarray(ph.duration, dtype=float)
+            for i, ph in enumerate(problem.phases)
+        ]
     )
     t_start = problem.t0 + jnp.concatenate([jnp.zeros(1), jnp.cumsum(durations)[:-1]])
     p0 = layout.parameters[0]

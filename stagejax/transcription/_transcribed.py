@@ -66,6 +66,8 @@ class TranscribedProblem(eqx.Module):
     upper: Array
     eq_pattern: ColoredJacobian
     boundary_cols: Array
+    # Per column of z, its position in boundary_cols, or -1 (put a vector over them into z by a gather).
+    boundary_position: Array
     num_eq: int = eqx.field(static=True)
     num_ineq: int = eqx.field(static=True)
     groups: tuple[tuple[int, ...], ...] = eqx.field(static=True)
@@ -147,14 +149,18 @@ class TranscribedProblem(eqx.Module):
 
     def _boundary_jacobian(self, fun, z: Array) -> Array:
         # Boundary rows depend only on the few columns in boundary_cols: forward mode over those alone.
-        cols = self.boundary_cols
+        pos = self.boundary_position
         small = self._boundary_forward(fun, z)
-        return jnp.zeros((small.shape[0], z.shape[0]), z.dtype).at[:, cols].set(small)
+        return jnp.where(pos >= 0, small[:, jnp.maximum(pos, 0)], 0.0)
 
     def _boundary_forward(self, fun, z: Array) -> Array:
         """(rows, len(boundary_cols)): the Jacobian of boundary rows on the only columns they read."""
-        cols = self.boundary_cols
-        return jax.jacfwd(lambda zb: fun(z.at[cols].set(zb)))(z[cols])
+        pos = self.boundary_position
+
+        def at(zb):  # z with its boundary columns set to zb
+            return jnp.where(pos >= 0, zb[jnp.maximum(pos, 0)], z)
+
+        return jax.jacfwd(lambda zb: fun(at(zb)))(z[self.boundary_cols])
 
     def jacobian_entries(self, z: Array):
         """Entries of the Jacobian of (eq, ineq) at z, without the dense array: a function of index arrays
@@ -163,9 +169,7 @@ class TranscribedProblem(eqx.Module):
         The coloured products and the boundary rows' forward mode are evaluated here, once; the function
         reads them. ESGRA gathers the blocks of its Gram structure this way (`NLP.jac_entries`).
         """
-        n = z.shape[0]
-        cols = self.boundary_cols
-        position = jnp.full((n,), -1, jnp.int32).at[cols].set(jnp.arange(cols.shape[0], dtype=jnp.int32))
+        position = self.boundary_position
         pieces = []  # (first row, number of rows, entries of its rows)
 
         def small(fun):
@@ -454,6 +458,7 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         jnp.asarray(upper),
         eq_pattern,
         jnp.asarray(boundary_rows),
+        jnp.asarray(_positions(boundary_rows, g.layout.size)),
         g.num_eq,
         g.num_ineq,
         phase_groups(problem),
@@ -462,6 +467,13 @@ def transcribe(problem: Problem, transcription: AbstractTranscription) -> Transc
         ineq_pattern=ineq_pattern,
         grid=g,
     )
+
+
+def _positions(cols: np.ndarray, n: int) -> np.ndarray:
+    """(n,) the position of each of 0..n-1 in `cols` (distinct), -1 where absent."""
+    position = np.full(n, -1, dtype=np.int32)
+    position[cols] = np.arange(len(cols), dtype=np.int32)
+    return position
 
 
 def _structure(problem: Problem, transcription: AbstractTranscription):
