@@ -78,13 +78,18 @@ class GramStructure(eqx.Module):
 
     def to_rows(self, banded: Array, border: Array) -> Array:
         """Values (nb * b, ...) of the banded rows and (r_2, ...) of the border rows in row order (m, ...)."""
-        return jnp.concatenate([banded, border])[self.row_position]
+        return _in_row_order(self.row_position, banded, border)
 
     def to_cols(self, local: Array, glob: Array) -> Array:
         """Column sums (N, ...) of contributions (nb * w, ...) on the blocks' local columns and (k, ...) on
         the global columns."""
         slots = jnp.concatenate([local, glob, jnp.zeros((1,) + local.shape[1:], local.dtype)])
         return slots[self.col_source[:, 0]] + slots[self.col_source[:, 1]]
+
+
+def _in_row_order(row_position: Array, banded: Array, border: Array) -> Array:
+    """`GramStructure.to_rows` given only its `row_position` (what a `StructuredFactor` keeps)."""
+    return jnp.concatenate([banded, border])[row_position]
 
 
 def _index_maps(
@@ -291,7 +296,7 @@ class StructuredFactor(eqx.Module):
             y2 = cho_solve(self.s_chol, y2 - self.yx.T @ q)
             p = p - self.yx @ y2
         t = _btd_backward(self.Li, self.Ls, p.reshape(nb, b, -1)).reshape(nb * b, -1)
-        y = jnp.concatenate([t, y2])[self.row_position]
+        y = _in_row_order(self.row_position, t, y2)
         return y[:, 0] if vector else y
 
 
