@@ -445,7 +445,9 @@ def test_compiler_options_name_xla_defaults_for_sweeps_and_refuse_an_unknown_kin
         assert compiler_options("sweep") == {
             "xla_llvm_disable_expensive_passes": False,
             "xla_cpu_use_fusion_emitters": True,
+            "xla_disable_hlo_passes": "",
         }
+        assert compiler_options("solve")["xla_disable_hlo_passes"] == "while-loop-invariant-code-motion"
         assert compiler_options("solve") == compiler_options()
         assert compiler_options("sweep").keys() == compiler_options("solve").keys()
     with pytest.raises(ValueError, match='kind must be "solve" or "sweep"'):

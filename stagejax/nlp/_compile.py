@@ -1,4 +1,4 @@
-"""XLA compiler options for the programs stagejax compiles (solves, sweeps).
+"""XLA compiler options for the programs stagejax compiles (solves, sweeps, their small companions).
 
 An ESGRA solve is one large program of small operations: most of its compile time is LLVM code
 generation, and LLVM's expensive optimisation passes buy nothing on operations of a few hundred elements.
@@ -12,24 +12,39 @@ defaults. A batch states XLA's defaults explicitly (`compiler_options("sweep")`)
 flags for every program it compiles itself (tests/conftest.py). The options apply to the outermost
 compiled function; a `minimize` called inside a user's own `jax.jit` (or vmap) is compiled with that jit's
 options.
+
+The solve options also turn off XLA's while-loop-invariant code motion. In a multiple-shooting solve
+(diffrax's fixed-step integrals inside ESGRA's nested loops) that pass moved thousands of small
+loop-invariant operations out of the inner loops, each a new element of an outer loop's state: one run of
+it tripled the module (21 600 to 70 100 instructions), and the passes after it spent seconds on the
+copies. Without it the shooting solves compile in about three quarters of the time; the collocation
+solves and the vmapped batches compile as before, and no solve measured ran slower.
+
+The small programs around a solve (the forward-simulated guess and the re-simulation, the problem's
+derived numbers, the summary's numbers and load histories) are compiled with the solve options too: their
+XLA compile takes half the time of XLA's defaults, for a few milliseconds more per run of the
+integration (measurements: benchmarks/results/2026-12-25-compile-options.md).
 """
 
 from __future__ import annotations
 
 import jax
 
-CPU_COMPILER_OPTIONS: dict[str, bool] = {
+CPU_COMPILER_OPTIONS: dict[str, bool | str] = {
     "xla_llvm_disable_expensive_passes": True,
     "xla_cpu_use_fusion_emitters": False,
+    # A comma-separated list of HLO pass names.
+    "xla_disable_hlo_passes": "while-loop-invariant-code-motion",
 }
-# XLA's own defaults of the same two options.
-CPU_SWEEP_OPTIONS: dict[str, bool] = {
+# XLA's own defaults of the same options.
+CPU_SWEEP_OPTIONS: dict[str, bool | str] = {
     "xla_llvm_disable_expensive_passes": False,
     "xla_cpu_use_fusion_emitters": True,
+    "xla_disable_hlo_passes": "",
 }
 
 
-def compiler_options(kind: str = "solve") -> dict[str, bool] | None:
+def compiler_options(kind: str = "solve") -> dict[str, bool | str] | None:
     """The compiler options stagejax uses on the default backend (None: XLA's defaults).
 
     Arguments:

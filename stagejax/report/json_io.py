@@ -156,10 +156,17 @@ def load_histories(problem, resim, p) -> dict[str, list[np.ndarray]]:
     return loads
 
 
-def _loads_program(problem, resim, p):
+def _program(name, fn, *args):
+    """`fn`'s compiled program from stagejax's cache, with the compiler options of a solve (they compile
+    these small programs faster than XLA's defaults; stagejax/nlp/_compile.py)."""
     from .._cache import compile_program
+    from ..nlp import compiler_options
 
-    return compile_program("ascent_loads", _loads, problem, list(resim.phases), p)
+    return compile_program(name, fn, *args, compiler_options=compiler_options())
+
+
+def _loads_program(problem, resim, p):
+    return _program("ascent_loads", _loads, problem, list(resim.phases), p)
 
 
 def _summary_args(data, traj, resim) -> tuple:
@@ -178,14 +185,13 @@ def compile_summary_programs(tp, z, data=None) -> None:
     numbers and the load histories are then compiled while the other core is busy, not after the solve.
     The programs depend on the structure of their arguments only, so the solution's values find them.
     """
-    from .._cache import compile_program
     from .._solve import simulate
 
     problem = tp.problem
     data = _vehicle_data(problem, data)
-    traj = compile_program("unpack", _unpack, tp, z)(tp, z)
+    traj = _program("unpack", _unpack, tp, z)(tp, z)
     resim = simulate(problem, traj)
-    compile_program("vlm1_summary", _summary_numbers, *_summary_args(data, traj, resim))
+    _program("vlm1_summary", _summary_numbers, *_summary_args(data, traj, resim))
     _loads_program(problem, resim, traj.p)
 
 
@@ -234,9 +240,7 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         resim = simulate(problem, solution)
     traj = solution.trajectory
     args = _summary_args(data, traj, resim)
-    from .._cache import compile_program
-
-    numbers = compile_program("vlm1_summary", _summary_numbers, *args)(*args)
+    numbers = _program("vlm1_summary", _summary_numbers, *args)(*args)
     numbers = jax.tree.map(np.asarray, numbers)
     vehicle = data.vehicle
     p = {k: _float(v) for k, v in traj.p.items()}
