@@ -14,16 +14,16 @@ compiled function; a `minimize` called inside a user's own `jax.jit` (or vmap) i
 options.
 
 The solve options also turn off XLA's while-loop-invariant code motion. In a multiple-shooting solve
-(diffrax's fixed-step integrals inside ESGRA's nested loops) that pass moved thousands of small
-loop-invariant operations out of the inner loops, each a new element of an outer loop's state: one run of
-it tripled the module (21 600 to 70 100 instructions), and the passes after it spent seconds on the
-copies. Without it the shooting solves compile in about three quarters of the time; the collocation
-solves and the vmapped batches compile as before, and no solve measured ran slower.
+(diffrax's fixed-step integrals inside ESGRA's nested loops) that pass moves thousands of small
+loop-invariant operations out of the inner loops, each one more element of an outer loop's state: the
+module grows several times over and the passes after it spend seconds on the copies. Without it the
+shooting solves compile faster and run as fast; the collocation solves and the vmapped batches compile as
+before.
 
 The small programs around a solve (the forward-simulated guess and the re-simulation, the problem's
-derived numbers, the summary's numbers and load histories) are compiled with the solve options too: their
-XLA compile takes half the time of XLA's defaults, for a few milliseconds more per run of the
-integration (measurements: benchmarks/results/2026-12-25-compile-options.md).
+derived numbers, the summary's numbers and load histories) are compiled with the solve options too:
+their XLA compile is shorter than with XLA's defaults, for slightly slower integration code
+(measurements of both: benchmarks/results/2026-12-25-compile-options.md).
 """
 
 from __future__ import annotations
