@@ -46,6 +46,7 @@ def parse(lines, jumps: int | None = None) -> list[_Module]:
     latest: dict[tuple[str, str], _Module] = {}  # (thread id, module name) -> its latest compile
     current: dict[str, tuple[_Module, str]] = {}  # thread id -> (module, pipeline)
     running: dict[str, str] = {}  # thread id -> the pass that started last
+    before: dict[str, str | None] = {}  # thread id -> the pass that started before it (ran last)
     for line in lines:
         fields = line.split(maxsplit=3)
         if len(fields) < 4:
@@ -69,7 +70,7 @@ def parse(lines, jumps: int | None = None) -> list[_Module]:
         module, pipeline = current[tid]
         m = _START.match(text)
         if m:
-            previous, running[tid] = running.get(tid), m.group(1)
+            before[tid], running[tid] = running.get(tid), m.group(1)
             continue
         m = _TIME.search(text)
         if m:
@@ -81,7 +82,7 @@ def parse(lines, jumps: int | None = None) -> list[_Module]:
             if module.first is None:
                 module.first = n
             if jumps is not None and module.last is not None and abs(n - module.last) > jumps:
-                module.jumps.append((pipeline, previous, module.last, n))
+                module.jumps.append((pipeline, before.get(tid), module.last, n))
             module.last = n
     return modules
 

@@ -236,12 +236,12 @@ def simulate(
     ends = [xp.stack([h.t[0] for h in hist]), xp.stack([h.t[-1] for h in hist])]
     ends += [xp.stack([h.x[0] for h in hist]), xp.stack([h.x[-1] for h in hist])]
     args = (problem, *ends, traj.law_params, traj.p)
-    options = compiler_options()
-    check = (
-        _constraints
-        if traced
-        else compile_program("resimulation_constraints", _constraints, *args, compiler_options=options)
-    )
+    if traced:
+        check = _constraints
+    else:
+        check = compile_program(
+            "resimulation_constraints", _constraints, *args, compiler_options=compiler_options()
+        )
     b, eq, ineq = check(*args)
     err = xp.stack([h.x[-1] - xp.asarray(ph.x[-1]) for h, ph in zip(hist, traj.phases, strict=True)])
     return Resimulation(hist, b, eq, ineq, err, ok)

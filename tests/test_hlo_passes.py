@@ -24,6 +24,7 @@ I1225 11:34:55 101 p.cc:1]   Number of instructions: 100
 I1225 11:34:55 202 p.cc:1] HLO pass: algsimp time: 250 us (250 us)
 I1225 11:34:55 101 p.cc:1] HLO pass: while-loop-invariant-code-motion time: 1.5 s (1500000 us)
 I1225 11:34:55 101 p.cc:1]   HLO pass tuple-simplifier
+I1225 11:34:55 202 p.cc:1]   HLO pass dce
 I1225 11:34:55 101 p.cc:1]   Number of instructions: 400
 I1225 11:34:55 101 p.cc:1] Running HLO pass pipeline on module jit_flat: simplification
 """
@@ -38,6 +39,7 @@ def test_passes_are_timed_per_module_and_a_growth_is_put_on_the_pass_that_ran_be
     assert stage.pass_s == {"algsimp": pytest.approx(0.00025)}
     assert (flat.rounds, stage.rounds) == (2, 1)
     assert (flat.first, flat.last, stage.first, stage.last) == (100, 400, 7, 7)
-    # The count is printed when a pass starts: 100 -> 400 is the previous pass's doing.
+    # The count is printed when a pass starts: 100 -> 400 is the doing of the pass this thread ran before
+    # (not of the pass the other thread started in between).
     assert flat.jumps == [("simplification", "while-loop-invariant-code-motion", 100, 400)]
     assert stage.jumps == []
