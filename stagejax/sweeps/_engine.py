@@ -3,14 +3,17 @@
 One case: build the family's problem at the case's full value vector (one value per name of the family),
 solve it with ESGRA (throw=False), take the derivatives of the optimal objective with respect to every
 value from the multipliers (`_sensitivity`), and evaluate the family's own output columns. The same
-function is compiled alone (`compile_case`) and vmapped over a batch (`compile_batch`); the values are
-array inputs, so neither recompiles when they change, and a sweep over any names of one family, a single
-case and a design loop all use the same two programs.
+computation is compiled alone (`compile_case`, as two programs: the solve and what is derived from its
+optimum) and vmapped over a batch (`compile_batch`, one program); the values are array inputs, so none
+recompiles when they change, and a sweep over any names of one family, a single case and a design loop
+all use the same programs.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -51,26 +54,43 @@ class CaseResult(eqx.Module):
     outputs: dict
 
 
-def _case(family: AbstractFamily, row, z0, solver: ESGRA) -> CaseResult:
-    names = family.names()
+def _build(family: AbstractFamily, row):
+    return family.build(dict(zip(family.names(), row, strict=True)))
 
-    def build(r):
-        return family.build(dict(zip(names, r, strict=True)))
 
-    tp = build(row)
-    sol = minimize_transcribed(tp, z0, solver)
+def _optimum(family: AbstractFamily, row, z0, solver: ESGRA):
+    # A case's solve: the optimum, its status and its multipliers.
+    sol = minimize_transcribed(_build(family, row), z0, solver)
+    return sol.x, sol.multipliers, (sol.code, sol.success, sol.iterations, sol.P, sol.Q)
+
+
+def _extras(family: AbstractFamily, row, z, multipliers: Multipliers):
+    # What a case derives from its optimum: the objective, its sensitivities and the family's outputs.
+    tp = _build(family, row)
+    sensitivities = lagrangian_gradient(partial(_build, family), row, z, multipliers)
+    return tp.objective(z), sensitivities, family.outputs(tp, z)
+
+
+def _result(z, multipliers, status, extras) -> CaseResult:
+    code, success, cycles, P, Q = status
+    objective, sensitivities, outputs = extras
     return CaseResult(
-        z=sol.x,
-        objective=tp.objective(sol.x),
-        status=sol.code,
-        success=sol.success,
-        cycles=sol.iterations,
-        P=sol.P,
-        Q=sol.Q,
-        sensitivities=lagrangian_gradient(build, row, sol.x, sol.multipliers),
-        multipliers=sol.multipliers,
-        outputs=family.outputs(tp, sol.x),
+        z=z,
+        objective=objective,
+        status=code,
+        success=success,
+        cycles=cycles,
+        P=P,
+        Q=Q,
+        sensitivities=sensitivities,
+        multipliers=multipliers,
+        outputs=outputs,
     )
+
+
+def _case(family: AbstractFamily, row, z0, solver: ESGRA) -> CaseResult:
+    z, multipliers, status = _optimum(family, row, z0, solver)
+    return _result(z, multipliers, status, _extras(family, row, z, multipliers))
 
 
 _BATCH_AXIS = "cases"
@@ -153,27 +173,53 @@ def _compiled(name: str, fun, *args, kind: str, store: bool = True, **hooks):
 def compile_case(family: AbstractFamily, row, z0, solver: ESGRA, quick: bool = False, *, on_traced=None):
     """Compile one case of `family`.
 
+    A case is two programs: its solve, and what is derived from the optimum (sensitivities, the family's
+    outputs, which may re-simulate the trajectory). The second is traced once the first is, and the two
+    XLA compiles run side by side (XLA compiles without holding Python's GIL): a cold start waits for
+    the larger of them instead of their sum.
+
     Arguments:
         family: the problem family.
         row: (len(family.names()),) a case's values (`family.row(...)`; only its shape matters here).
         z0: (n,) start.
         solver: ESGRA options.
-        quick: the quick tier where the program is compiled (stagejax/_upgrade.py): for a sweep of a few
-            cases, which run a few times slower on it.
-        on_traced: called once the program is traced (see `stagejax._cache.compile_program`).
+        quick: the quick tier where the programs are compiled (stagejax/_upgrade.py): for a sweep of a
+            few cases, which run a few times slower on it.
+        on_traced: called once the solve's program is traced (see `stagejax._cache.compile_program`).
 
     Returns:
-        (run, compile_s): `run(row, z0)` solves the case at `row` from `z0` (a CaseResult).
+        (run, compile_s): `run(row, z0)` solves the case at `row` from `z0` (a CaseResult); compile_s sums
+        both programs' tracing and compiling (0 for programs this process already had).
     """
     row, z0 = jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float)
-    program, seconds = _compiled(
-        "sweep_case", _case, family, row, z0, solver, kind="solve", quick=quick, on_traced=on_traced
-    )
+    tp = eqx.filter_eval_shape(_build, family, row)  # the problem's structure: the multipliers' sizes
+    # Stand-ins of the optimum and its multipliers: only their shapes enter the second program. Distinct
+    # arrays, as the solve's outputs are (a program is compiled for its arguments' sharing of arrays).
+    z = jnp.zeros(z0.shape)
+    n = z0.shape
+    multipliers = Multipliers(jnp.zeros(tp.num_eq), jnp.zeros(tp.num_ineq), jnp.zeros(n), jnp.zeros(n))
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pending = []
+
+        def traced():
+            args = (family, row, z, multipliers)
+            pending.append(pool.submit(_compiled, "sweep_extras", _extras, *args, kind="solve", quick=quick))
+            if on_traced is not None:
+                on_traced()
+
+        optimum, seconds = _compiled(
+            "sweep_optimum", _optimum, family, row, z0, solver, kind="solve", quick=quick, on_traced=traced
+        )
+        if not pending:  # a program this process already had: no trace, no call of `traced`
+            traced()
+        extras, extra_seconds = pending[0].result()
 
     def run(row, z0):
-        return program(family, jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float), solver)
+        row = jnp.asarray(row, dtype=float)
+        z, multipliers, status = optimum(family, row, jnp.asarray(z0, dtype=float), solver)
+        return _result(z, multipliers, status, extras(family, row, z, multipliers))
 
-    return run, seconds
+    return run, seconds + extra_seconds
 
 
 def compile_batch(family: AbstractFamily, rows, z0, solver: ESGRA, shard: bool = True):

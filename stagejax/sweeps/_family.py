@@ -25,7 +25,7 @@ class AbstractFamily(eqx.Module):
 
     A case is a full vector of values, one per name in `names()` order: the compiled solve of a family
     is the same whichever names a sweep varies, so a sweep over any of them, a single case and a design
-    loop share one program.
+    loop share its programs.
     """
 
     @abc.abstractmethod
