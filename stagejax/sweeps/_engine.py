@@ -2,11 +2,16 @@
 
 One case: build the family's problem at the case's full value vector (one value per name of the family),
 solve it with ESGRA (throw=False), take the derivatives of the optimal objective with respect to every
-value from the multipliers (`_sensitivity`), and evaluate the family's own output columns. The same
-computation is compiled alone (`compile_case`, as two programs: the solve and what is derived from its
-optimum) and vmapped over a batch (`compile_batch`, one program); the values are array inputs, so none
-recompiles when they change, and a sweep over any names of one family, a single case and a design loop
-all use the same programs.
+value from the multipliers (`_sensitivity`), and evaluate the family's own output columns. A case is two
+programs, its solve and what is derived from the optimum, compiled side by side; the same two are
+compiled alone (`compile_case`) and vmapped over a batch (`compile_batch`). The values are array inputs,
+so none recompiles when they change, and a sweep over any names of one family, a single case and a
+design loop all use the same programs.
+
+The two compiles overlap where each runs on one core, as the single-case programs do (the solve
+options, stagejax/nlp/_compile.py); a vmapped batch compiled with XLA's defaults already spreads its
+code generation over the cores, and its two programs take as long side by side as one of both would
+(benchmarks/results/2026-12-25-sweep-programs.md).
 """
 
 from __future__ import annotations
@@ -88,11 +93,6 @@ def _result(z, multipliers, status, extras) -> CaseResult:
     )
 
 
-def _case(family: AbstractFamily, row, z0, solver: ESGRA) -> CaseResult:
-    z, multipliers, status = _optimum(family, row, z0, solver)
-    return _result(z, multipliers, status, _extras(family, row, z, multipliers))
-
-
 _BATCH_AXIS = "cases"
 
 # On the CPU a batch is solved in lanes of at most this many cases: a lax.map over vmapped groups. Wider
@@ -108,18 +108,27 @@ def _lanes(size: int) -> int:
     return size
 
 
-def _batch(family: AbstractFamily, rows, z0, solver: ESGRA) -> CaseResult:
+def _in_lanes(vmapped, size: int, *batched):
+    # `vmapped(*batched)` over the leading axis of every leaf, in lanes of `_lanes(size)` cases.
+    lanes = _lanes(size)
+    if lanes == size:
+        return vmapped(*batched)
+    groups = jax.tree.map(lambda a: a.reshape(size // lanes, lanes, *a.shape[1:]), batched)
+    out = lax.map(lambda g: vmapped(*g), groups)
+    return jax.tree.map(lambda a: a.reshape(size, *a.shape[2:]), out)
+
+
+def _batch_optimum(family: AbstractFamily, rows, z0, solver: ESGRA):
     # ESGRA's flat loop with the batch axis named: the cases do not wait for each other's nested loops,
     # and the re-linearisations are batched (ESGRA.loop = Flat(batch_axis=...)).
     solver = dataclasses.replace(solver, loop=Flat(batch_axis=_BATCH_AXIS))
-    vmapped = eqx.filter_vmap(_case, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
-    size = z0.shape[0]
-    lanes = _lanes(size)
-    if lanes == size:
-        return vmapped(family, rows, z0, solver)
-    groups = jax.tree.map(lambda a: a.reshape(size // lanes, lanes, *a.shape[1:]), (rows, z0))
-    out = lax.map(lambda g: vmapped(family, g[0], g[1], solver), groups)
-    return jax.tree.map(lambda a: a.reshape(size, *a.shape[2:]), out)
+    vmapped = eqx.filter_vmap(_optimum, in_axes=(None, 0, 0, None), axis_name=_BATCH_AXIS)
+    return _in_lanes(lambda r, z: vmapped(family, r, z, solver), z0.shape[0], rows, z0)
+
+
+def _batch_extras(family: AbstractFamily, rows, z, multipliers: Multipliers):
+    vmapped = eqx.filter_vmap(_extras, in_axes=(None, 0, 0, 0))
+    return _in_lanes(lambda r, x, m: vmapped(family, r, x, m), z.shape[0], rows, z, multipliers)
 
 
 def batch_mesh() -> Mesh:
@@ -170,13 +179,49 @@ def _compiled(name: str, fun, *args, kind: str, store: bool = True, **hooks):
     return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
+def _stand_ins(family: AbstractFamily, row, z0):
+    # Stand-ins of an optimum and its multipliers, shaped like z0 (with its batch axis, if any): only
+    # their shapes enter the extras' program. Distinct arrays, as the solve's outputs are (a program is
+    # compiled for its arguments' sharing of arrays).
+    tp = eqx.filter_eval_shape(_build, family, row)  # the problem's structure: the multipliers' sizes
+    batch = z0.shape[:-1]
+    multipliers = Multipliers(
+        jnp.zeros((*batch, tp.num_eq)),
+        jnp.zeros((*batch, tp.num_ineq)),
+        jnp.zeros(z0.shape),
+        jnp.zeros(z0.shape),
+    )
+    return jnp.zeros(z0.shape), multipliers
+
+
+def _two_programs(names, functions, args, extra_args, *, kind, on_traced=None, **options):
+    """The solve's program `functions[0](*args)` and the extras' program `functions[1](*extra_args())`.
+
+    The extras are traced once the solve is (`extra_args` is called then), in a second thread, so that
+    the two XLA compiles run side by side (XLA compiles without holding Python's GIL): a cold start waits
+    for the larger of them instead of their sum. Returns both programs and their summed seconds.
+    """
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pending = []
+
+        def traced():
+            extras = (names[1], functions[1], *extra_args())
+            pending.append(pool.submit(_compiled, *extras, kind=kind, **options))
+            if on_traced is not None:
+                on_traced()
+
+        solve, seconds = _compiled(names[0], functions[0], *args, kind=kind, on_traced=traced, **options)
+        if not pending:  # a program this process already had: no trace, no call of `traced`
+            traced()
+        extras, extra_seconds = pending[0].result()
+    return solve, extras, seconds + extra_seconds
+
+
 def compile_case(family: AbstractFamily, row, z0, solver: ESGRA, quick: bool = False, *, on_traced=None):
     """Compile one case of `family`.
 
-    A case is two programs: its solve, and what is derived from the optimum (sensitivities, the family's
-    outputs, which may re-simulate the trajectory). The second is traced once the first is, and the two
-    XLA compiles run side by side (XLA compiles without holding Python's GIL): a cold start waits for
-    the larger of them instead of their sum.
+    A case is two programs, compiled side by side: its solve, and what is derived from the optimum (the
+    objective, the sensitivities, the family's outputs, which may re-simulate the trajectory).
 
     Arguments:
         family: the problem family.
@@ -192,39 +237,27 @@ def compile_case(family: AbstractFamily, row, z0, solver: ESGRA, quick: bool = F
         both programs' tracing and compiling (0 for programs this process already had).
     """
     row, z0 = jnp.asarray(row, dtype=float), jnp.asarray(z0, dtype=float)
-    tp = eqx.filter_eval_shape(_build, family, row)  # the problem's structure: the multipliers' sizes
-    # Stand-ins of the optimum and its multipliers: only their shapes enter the second program. Distinct
-    # arrays, as the solve's outputs are (a program is compiled for its arguments' sharing of arrays).
-    z = jnp.zeros(z0.shape)
-    n = z0.shape
-    multipliers = Multipliers(jnp.zeros(tp.num_eq), jnp.zeros(tp.num_ineq), jnp.zeros(n), jnp.zeros(n))
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        pending = []
-
-        def traced():
-            args = (family, row, z, multipliers)
-            pending.append(pool.submit(_compiled, "sweep_extras", _extras, *args, kind="solve", quick=quick))
-            if on_traced is not None:
-                on_traced()
-
-        optimum, seconds = _compiled(
-            "sweep_optimum", _optimum, family, row, z0, solver, kind="solve", quick=quick, on_traced=traced
-        )
-        if not pending:  # a program this process already had: no trace, no call of `traced`
-            traced()
-        extras, extra_seconds = pending[0].result()
+    optimum, extras, seconds = _two_programs(
+        ("sweep_optimum", "sweep_extras"),
+        (_optimum, _extras),
+        (family, row, z0, solver),
+        lambda: (family, row, *_stand_ins(family, row, z0)),
+        kind="solve",
+        quick=quick,
+        on_traced=on_traced,
+    )
 
     def run(row, z0):
         row = jnp.asarray(row, dtype=float)
         z, multipliers, status = optimum(family, row, jnp.asarray(z0, dtype=float), solver)
         return _result(z, multipliers, status, extras(family, row, z, multipliers))
 
-    return run, seconds + extra_seconds
+    return run, seconds
 
 
 def compile_batch(family: AbstractFamily, rows, z0, solver: ESGRA, shard: bool = True):
-    """Compile the vmapped case function for batches shaped like `rows` (B, len(family.names())) and `z0`
-    (B, n).
+    """Compile the vmapped case computation for batches shaped like `rows` (B, len(family.names())) and
+    `z0` (B, n): two programs, as for one case (`compile_case`), each vmapped.
 
     Arguments:
         shard: shard the batch axis across all JAX devices (B must be a multiple of the device count).
@@ -235,15 +268,36 @@ def compile_batch(family: AbstractFamily, rows, z0, solver: ESGRA, shard: bool =
     Raises:
         ValueError: when sharding and B is not a multiple of the number of devices.
     """
+    row = np.asarray(rows, dtype=float)[0]  # before placing: a sharded array may span other processes
     rows, z0 = _place(rows, z0, shard)
     sharded = shard and len(jax.devices()) > 1
-    program, seconds = _compiled(
-        "sweep_batch", _batch, family, rows, z0, solver, kind="sweep", store=not sharded
+
+    target = NamedSharding(batch_mesh(), PartitionSpec("batch"))
+
+    def on_devices(tree):
+        # The solve's outputs as the extras' program was compiled for them: sharded over the batch axis.
+        def put(a):
+            return a if a.sharding.is_equivalent_to(target, a.ndim) else jax.device_put(a, target)
+
+        return jax.tree.map(put, tree) if sharded else tree
+
+    def extra_args():
+        stand_ins = _stand_ins(family, row, z0)
+        return (family, rows, *(shard_batch(stand_ins) if sharded else stand_ins))
+
+    optimum, extras, seconds = _two_programs(
+        ("sweep_batch", "sweep_batch_extras"),
+        (_batch_optimum, _batch_extras),
+        (family, rows, z0, solver),
+        extra_args,
+        kind="sweep",
+        store=not sharded,
     )
 
     def run(rows, z0):
         rows, z0 = _place(rows, z0, shard)
-        return program(family, rows, z0, solver)
+        z, multipliers, status = optimum(family, rows, z0, solver)
+        return _result(z, multipliers, status, extras(family, rows, *on_devices((z, multipliers))))
 
     return run, seconds
 
