@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 
 import stagejax as sj
+from stagejax import _cache
 from stagejax._sweep_cli import add_sweep_subparser, parse_axis, rates
 from stagejax.nlp import Status
 from stagejax.physics.vehicle import Vehicle
@@ -286,6 +287,29 @@ def test_batch_equals_loop_of_single_solves(swept, family):
         # Same arithmetic, batched or not: agreement to round-off, well inside the solver tolerance.
         assert abs(float(r.outputs["payload_kg"]) - result.table["payload_kg"][i]) < 1e-6
         np.testing.assert_allclose(np.asarray(r.z), result.z[i], rtol=0, atol=1e-8)
+
+
+@pytest.mark.slow
+def test_a_case_is_two_programs_that_a_fresh_lookup_loads(swept, family):
+    # A case is its solve and what is derived from its optimum, two programs compiled side by side; with
+    # neither in this process's memory, both come from the cache and give the same case, bit for bit.
+    out, result = swept
+    z0 = jnp.asarray(np.load(out / "checkpoints" / result.key / "base.npz")["z"])
+    row = family.row(dict(zip(result.names, result.values[-1], strict=True)))
+    with _cache.recorded_programs([]) as first:
+        run, _ = compile_case(family, family.row(), z0, vlm1_solver())
+    before = run(row, z0)
+    _cache._memory.clear()
+    with _cache.recorded_programs([]) as again:
+        run, seconds = compile_case(family, family.row(), z0, vlm1_solver())
+    after = run(row, z0)
+    assert sorted(r[0] for r in first) == sorted(r[0] for r in again) == ["sweep_extras", "sweep_optimum"]
+    assert {r[1] for r in again} == {"loaded"}, again
+    assert seconds > 0.0  # loading is reported, not the 0 of a program already in memory
+    for a, b in zip(jax.tree.leaves(before), jax.tree.leaves(after), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(after.status) == result.status_codes[-1]
+    np.testing.assert_allclose(float(after.outputs["payload_kg"]), result.table["payload_kg"][-1], atol=1e-6)
 
 
 def _threads_sweep(out, warm_start):
