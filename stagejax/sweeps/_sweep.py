@@ -63,8 +63,9 @@ class SweepResult:
         key: hash of the arguments (the checkpoint folder name).
         computed_batches: ids of the batches solved by this call (empty on a complete resume).
         files: paths written (CSV, NPZ, figures).
-        compile_s, solve_s: compile time (summed over the programs: the nominal case's and the batch's
-            overlap, so it can exceed the wall time) and the time spent solving batches in this call [s].
+        compile_s, solve_s: compile time (summed over the programs: a case's two, and a batch's two,
+            compile side by side, so it can exceed the wall time) and the time spent solving batches in
+            this call [s].
         runner: "vmap" or "threads", the runner that solved the batches.
         batch: cases per batch.
         cases_solved: cases solved by this call (the padding of a vmapped batch not counted).
