@@ -372,9 +372,9 @@ def sweep(
             exchange.publish(b, arrays)
         store.put(b, arrays)
 
-    # The batch program depends on the shapes only: it is got (traced and compiled, or loaded) in a
+    # The batch's programs depend on the shapes only: they are got (traced and compiled, or loaded) in a
     # second thread while this one solves the nominal case. XLA compiles without holding the GIL, so on
-    # a cold start the two compiles overlap. The threads runner solves with the single-case program.
+    # a cold start the compiles overlap. The threads runner solves with the single case's programs.
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
         pending = fetched = None
         if mine and runner == "vmap":
