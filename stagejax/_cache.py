@@ -304,7 +304,7 @@ def compile_program(
     name: str,
     fn: Callable,
     *args,
-    compiler_options: dict | None = None,
+    compiler_options: str | dict | None = "solve",
     store: bool = True,
     quick: bool = False,
     on_compile: Callable[[], None] | None = None,
@@ -319,7 +319,8 @@ def compile_program(
         name: a short name of what the program computes (part of the key and of the file name).
         fn: the function; its output must be a PyTree of arrays and static values.
         args: its arguments.
-        compiler_options: XLA compiler options of this compile.
+        compiler_options: XLA compiler options of this compile: a kind of stagejax's own ("solve", the
+            default, or "sweep": `stagejax.nlp.compiler_options(kind)`), a dict, or None for XLA's defaults.
         store: keep the program in the stored programs (False: in memory and in JAX's cache only, e.g.
             for arguments sharded over several devices: a stored program is lowered for one device).
         quick: where no executable with `compiler_options` is stored yet, compile one at LLVM level 0
@@ -333,6 +334,10 @@ def compile_program(
     Returns:
         The CompiledProgram.
     """
+    if isinstance(compiler_options, str):
+        from .nlp._compile import compiler_options as options_of
+
+        compiler_options = options_of(compiler_options)
     root = enable_cache()
     dyn, static = eqx.partition(args, eqx.is_array)
     leaves, args_tree = jax.tree.flatten(dyn)

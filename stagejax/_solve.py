@@ -22,7 +22,7 @@ from jax import Array
 from ._cache import compile_program, program_records, record_of, recorded_programs, submit_traced
 from ._checks import check_data, check_guess
 from ._differentiate import solve_transcribed
-from .nlp import ESGRA, compiler_options
+from .nlp import ESGRA
 from .problem import Boundary, Problem, simulate_phases
 from .problem._simulate import make_boundary
 from .transcription import HermiteSimpson, Trajectory, TranscribedProblem, transcribe
@@ -127,7 +127,6 @@ def solve(
     # in a second thread while this one simulates the guess. XLA compiles without holding the GIL, so
     # on a cold start the guess's trace and compile overlap the solve's compile.
     stand_in = np.zeros(tp.layout.size)
-    options = compiler_options()
     compiling = threading.Event()
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         # quick: a first solve of this structure runs on quickly compiled code while the full compile
@@ -141,7 +140,6 @@ def solve(
             tp,
             stand_in,
             solver,
-            compiler_options=options,
             quick=True,
             on_compile=compiling.set,
         )
@@ -236,12 +234,7 @@ def simulate(
     ends = [xp.stack([h.t[0] for h in hist]), xp.stack([h.t[-1] for h in hist])]
     ends += [xp.stack([h.x[0] for h in hist]), xp.stack([h.x[-1] for h in hist])]
     args = (problem, *ends, traj.law_params, traj.p)
-    if traced:
-        check = _constraints
-    else:
-        check = compile_program(
-            "resimulation_constraints", _constraints, *args, compiler_options=compiler_options()
-        )
+    check = _constraints if traced else compile_program("resimulation_constraints", _constraints, *args)
     b, eq, ineq = check(*args)
     err = xp.stack([h.x[-1] - xp.asarray(ph.x[-1]) for h, ph in zip(hist, traj.phases, strict=True)])
     return Resimulation(hist, b, eq, ineq, err, ok)

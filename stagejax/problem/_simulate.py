@@ -97,11 +97,10 @@ def _run(problem, durations, law_params, p, x0, grid, rtol, atol, solver, max_st
         tol = (jnp.asarray(rtol, float), jnp.asarray(atol, float))
         return integrate_phases(problem, durations, law_params, p, x0, grid, *tol, solver, max_steps)
     from .._cache import compile_program
-    from ..nlp._compile import compiler_options
 
     args = (problem, _as_arrays(durations), _as_arrays(law_params), _as_arrays(p), _as_arrays(x0), grid)
     args += (np.asarray(rtol, dtype=float), np.asarray(atol, dtype=float), solver, max_steps)
-    return compile_program("simulate", integrate_phases, *args, compiler_options=compiler_options())(*args)
+    return compile_program("simulate", integrate_phases, *args)(*args)
 
 
 def _as_arrays(tree):

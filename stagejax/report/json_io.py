@@ -156,17 +156,10 @@ def load_histories(problem, resim, p) -> dict[str, list[np.ndarray]]:
     return loads
 
 
-def _program(name, fn, *args):
-    """`fn`'s compiled program from stagejax's cache, with the compiler options of a solve (they compile
-    these small programs faster than XLA's defaults; stagejax/nlp/_compile.py)."""
-    from .._cache import compile_program
-    from ..nlp import compiler_options
-
-    return compile_program(name, fn, *args, compiler_options=compiler_options())
-
-
 def _loads_program(problem, resim, p):
-    return _program("ascent_loads", _loads, problem, list(resim.phases), p)
+    from .._cache import compile_program
+
+    return compile_program("ascent_loads", _loads, problem, list(resim.phases), p)
 
 
 def _summary_args(data, traj, resim) -> tuple:
@@ -185,13 +178,14 @@ def compile_summary_programs(tp, z, data=None) -> None:
     numbers and the load histories are then compiled while the other core is busy, not after the solve.
     The programs depend on the structure of their arguments only, so the solution's values find them.
     """
+    from .._cache import compile_program
     from .._solve import simulate
 
     problem = tp.problem
     data = _vehicle_data(problem, data)
-    traj = _program("unpack", _unpack, tp, z)(tp, z)
+    traj = compile_program("unpack", _unpack, tp, z)(tp, z)
     resim = simulate(problem, traj)
-    _program("vlm1_summary", _summary_numbers, *_summary_args(data, traj, resim))
+    compile_program("vlm1_summary", _summary_numbers, *_summary_args(data, traj, resim))
     _loads_program(problem, resim, traj.p)
 
 
@@ -240,7 +234,9 @@ def summarize(solution, scenario: str, transcription: str, data=None, resim=None
         resim = simulate(problem, solution)
     traj = solution.trajectory
     args = _summary_args(data, traj, resim)
-    numbers = _program("vlm1_summary", _summary_numbers, *args)(*args)
+    from .._cache import compile_program
+
+    numbers = compile_program("vlm1_summary", _summary_numbers, *args)(*args)
     numbers = jax.tree.map(np.asarray, numbers)
     vehicle = data.vehicle
     p = {k: _float(v) for k, v in traj.p.items()}

@@ -389,8 +389,6 @@ def _derived_numbers(data: VehicleData, kc: float) -> dict:
     (Evaluated op by op, these few lines would compile a small XLA program per operation.)
     """
     from .._cache import compile_program
-    from ..nlp import compiler_options
 
     args = (data, np.asarray(kc, dtype=float))
-    program = compile_program("ascent_numbers", _numbers, *args, compiler_options=compiler_options())
-    return jax.tree.map(np.asarray, program(*args))
+    return jax.tree.map(np.asarray, compile_program("ascent_numbers", _numbers, *args)(*args))

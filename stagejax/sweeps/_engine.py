@@ -29,7 +29,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._cache import compile_program
 from .._differentiate import minimize_transcribed
-from ..nlp import ESGRA, Flat, Multipliers, compiler_options
+from ..nlp import ESGRA, Flat, Multipliers
 from ._family import AbstractFamily
 from ._sensitivity import lagrangian_gradient
 
@@ -175,7 +175,7 @@ def _compiled(name: str, fun, *args, kind: str, store: bool = True, **hooks):
     # configuration reuses the executable, across processes the stored program is loaded. A stored
     # program is lowered for one device, so a batch sharded over several is kept in memory only. One
     # case compiles like a single solve, a vmapped batch with XLA's defaults (stagejax/nlp/_compile.py).
-    program = compile_program(name, fun, *args, compiler_options=compiler_options(kind), store=store, **hooks)
+    program = compile_program(name, fun, *args, compiler_options=kind, store=store, **hooks)
     return program, (0.0 if program.source == "memory" else program.lower_s + program.compile_s)
 
 
