@@ -31,13 +31,15 @@ import jax
 
 
 class _XlaHits:
-    """Counts JAX's persistent-cache hits while a compile runs (JAX reports them as monitoring events)."""
+    """Counts JAX's persistent-cache hits of a compile while it runs (JAX reports them as monitoring events,
+    in the thread that compiles: a compile in another thread at the same time is not counted)."""
 
     def __init__(self):
         self.hits = 0
+        self._thread = threading.get_ident()
 
     def __call__(self, event: str, **_):
-        if event == "/jax/compilation_cache/cache_hits":
+        if event == "/jax/compilation_cache/cache_hits" and threading.get_ident() == self._thread:
             self.hits += 1
 
 

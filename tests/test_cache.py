@@ -13,6 +13,7 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
 import zlib
 from pathlib import Path
 
@@ -265,6 +266,27 @@ def test_an_executable_for_one_device_is_not_run_on_two(tmp_path):
     assert two.returncode == 0, two.stderr[-3000:]
     assert two.stdout == one.stdout
     assert len(list((cache / "programs").glob("ascent_numbers-*.exe"))) == 2
+
+
+def test_a_cache_hit_in_another_thread_is_not_counted_as_this_compiles():
+    # The command compiles the solve's program in one thread while another gets the guess's programs; a hit
+    # in JAX's cache over there must not label the solve "traced" (and so leave its executable unstored).
+    from stagejax._executables import _XlaHits
+
+    hits = _XlaHits()
+    jax.monitoring.register_event_listener(hits)
+    try:
+        hit = "/jax/compilation_cache/cache_hits"
+        other = threading.Thread(target=jax.monitoring.record_event, args=(hit,))
+        other.start()
+        other.join()
+        assert hits.hits == 0
+        jax.monitoring.record_event("/jax/compilation_cache/cache_misses")
+        assert hits.hits == 0
+        jax.monitoring.record_event(hit)
+        assert hits.hits == 1
+    finally:
+        jax.monitoring.unregister_event_listener(hits)
 
 
 def _doubled(x):
